@@ -1,0 +1,48 @@
+# Ring-Rotor flight stack. Quickstart: `make demo`, `make test`.
+# Every target installs what it needs first; re-runs reinstall nothing unchanged.
+SHELL := /bin/bash
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PYTHON ?= python3
+# Debian packages: the AVR toolchain, Arduino core and simavr for the servo firmware.
+APT_PKGS := gcc-avr avr-libc binutils-avr arduino-core-avr simavr libsimavr-dev libsimavrparts1 avrdude gcc make
+STAMP := $(VENV)/.stamp-$(shell cat pyproject.toml | sha1sum | cut -c1-12)
+APT_STAMP := .cache/apt-$(shell echo $(APT_PKGS) | sha1sum | cut -c1-12)
+PYTEST_ARGS ?=
+
+.PHONY: setup apt venv test demo firmware bench clean
+
+setup: apt venv
+
+apt: $(APT_STAMP)
+$(APT_STAMP):
+	@missing=""; for p in $(APT_PKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "[setup] installing Debian packages:$$missing"; \
+	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends $$missing; \
+	fi
+	@mkdir -p .cache && touch $@
+
+venv: $(STAMP)
+$(STAMP): pyproject.toml
+	@test -x $(PY) || { echo "[setup] creating $(VENV)"; $(PYTHON) -m venv $(VENV); }
+	@echo "[setup] installing the project and its dependencies into $(VENV)"
+	@$(PY) -m pip install -q --upgrade pip
+	@$(PY) -m pip install -q -e '.[test]'
+	@rm -f $(VENV)/.stamp-* && touch $@
+
+firmware: apt
+	$(MAKE) -C firmware_servo
+
+test: setup
+	@if [ -f firmware_servo/Makefile ]; then $(MAKE) -s -C firmware_servo all host; fi
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+demo: setup
+	@if [ -f firmware_servo/Makefile ]; then $(MAKE) -s -C firmware_servo all host; fi
+	$(VENV)/bin/ringrotor-sim demo
+
+clean:
+	rm -rf build results .cache .pytest_cache
+	@if [ -f firmware_servo/Makefile ]; then $(MAKE) -C firmware_servo clean; fi

@@ -1,0 +1,1 @@
+"""Ring-Rotor onboard package."""
