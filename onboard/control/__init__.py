@@ -1,0 +1,1 @@
+"""Controllers (NMPC, PID, LQR), trajectories and the shared controller contract."""

@@ -1,0 +1,202 @@
+"""The truth plant: rigid body (the model's dynamics), motor lag, saturation, rotor drag,
+size dynamics, payload and the ground.
+
+One class serves both the in-process closed-loop simulator (stepped as fast as possible) and the
+real-time HIL vehicle (stepped at >= 500 Hz by its own clock). It knows nothing of MAVLink or
+serial: those endpoints sit on top of it.
+
+The size either follows the paper's first-order servo model internally
+(dL/dt = (L_ref - L) / sigma, rate-limited), or comes from an external source (the simulated
+servo board's mechanics) through ``size_source``.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from onboard.model import GRAVITY_M_S2, Payload, VehicleModel
+from onboard.model import layout
+from onboard.model.dynamics import rk4_step_function
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """Differences between the truth plant and the controller's model (model mismatch)."""
+
+    mass_scale: float = 1.0
+    inertia_scale: float = 1.0
+    cog_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    dt_s: float = 0.002                     # physics step (500 Hz)
+    servo_sigma_s: float = 0.15             # internal first-order size model time constant
+    servo_max_rate_m_s: float = 0.5         # size rate limit of the internal model
+    crash_speed_m_s: float = 2.5            # vertical impact speed counted as a crash
+    crash_tilt_rad: float = math.radians(75)
+    ground_z_m: float = 0.0
+    mismatch: Mismatch = field(default_factory=Mismatch)
+    f_ext_enu_n: tuple[float, float, float] = (0.0, 0.0, 0.0)   # constant disturbance force
+
+
+@dataclass
+class PlantState:
+    t_s: float
+    pos_enu_m: np.ndarray
+    vel_enu_m_s: np.ndarray
+    quat_wxyz: np.ndarray
+    rate_flu_rad_s: np.ndarray
+    acc_enu_m_s2: np.ndarray
+    thrusts_n: np.ndarray          # actual rotor thrusts after lag and saturation
+    size_m: float
+    on_ground: bool
+    crashed: bool
+
+    def vector(self) -> np.ndarray:
+        return np.concatenate([self.pos_enu_m, self.vel_enu_m_s, self.quat_wxyz, self.rate_flu_rad_s])
+
+    def specific_force_flu_m_s2(self) -> np.ndarray:
+        """What an accelerometer measures (body FLU), excluding gravity's reaction on the ground."""
+        from onboard.frames import quat_multiply  # small helper, pure numpy
+        a = self.acc_enu_m_s2 - np.array([0.0, 0.0, -GRAVITY_M_S2])
+        q = self.quat_wxyz
+        qc = q * np.array([1, -1, -1, -1])
+        return quat_multiply(quat_multiply(qc, np.concatenate([[0.0], a])), q)[1:]
+
+
+def yaw_only(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+
+
+class Plant:
+    """Truth plant. Not thread-safe: one owner steps it."""
+
+    def __init__(self, model: VehicleModel | None = None, config: PlantConfig | None = None,
+                 size_source: Callable[[], float] | None = None, initial_size_m: float | None = None,
+                 initial_pos_enu_m=(0.0, 0.0, 0.0)):
+        self.model = model or VehicleModel.default()
+        self.config = config or PlantConfig()
+        self._step = rk4_step_function(self.config.dt_s)
+        self._size_source = size_source
+        self.size_m = float(initial_size_m if initial_size_m is not None else self.model.size_max_m)
+        self.size_target_m = self.size_m
+        self.payload: Payload | None = None
+        self.motor_scale = np.ones(4)   # thrust efficiency per motor (fault injection)
+        self.f_ext_enu_n = np.asarray(self.config.f_ext_enu_n, dtype=float)
+        self._coeffs = self._truth_coeffs()
+        p0 = self.model.at(self.size_m)
+        self._tau_motor = p0.motor_time_constant_s
+        self._t_min, self._t_max = p0.thrust_min_n, p0.thrust_max_n
+        self.thrust_cmd_n = np.zeros(4)
+        x = np.zeros(13)
+        x[0:3] = initial_pos_enu_m
+        x[6] = 1.0
+        self.x = x
+        self.thrusts_n = np.zeros(4)
+        self.acc_enu_m_s2 = np.zeros(3)
+        self.t_s = 0.0
+        self.on_ground = x[2] <= self.config.ground_z_m + 1e-6
+        self.crashed = False
+
+    # ----------------------------------------------------------------- inputs
+    def set_thrust_command_n(self, thrusts_n) -> None:
+        t = np.asarray(thrusts_n, dtype=float)
+        if t.shape != (4,) or not np.all(np.isfinite(t)):
+            raise ValueError(f"thrust command must be 4 finite values, got {thrusts_n!r}")
+        self.thrust_cmd_n = np.clip(t, self._t_min, self._t_max)
+
+    def set_size_target_m(self, size_m: float) -> None:
+        self.size_target_m = self.model.check_size(size_m)
+
+    def attach_payload(self, payload: Payload | None) -> None:
+        self.payload = payload
+        self._coeffs = self._truth_coeffs()
+
+    def reset_state(self, x: np.ndarray) -> None:
+        self.x = np.asarray(x, dtype=float).copy()
+        self.on_ground = False
+
+    # ------------------------------------------------------------------ truth
+    def _truth_coeffs(self) -> np.ndarray:
+        c = self.model.param_polynomial(self.payload).copy()
+        mm = self.config.mismatch
+        c[:, layout.SL_MASS] *= mm.mass_scale
+        c[:, layout.SL_INERTIA] *= mm.inertia_scale
+        c[0, layout.SL_COG] += np.asarray(mm.cog_offset_m)
+        return c
+
+    def truth_params(self) -> np.ndarray:
+        p = self.model.stage_vectors(np.array([self.size_m]), coeffs=self._coeffs)[0]
+        p[layout.SL_F_EXT] = self.f_ext_enu_n
+        return p
+
+    @property
+    def mass_kg(self) -> float:
+        return float(self.truth_params()[0])
+
+    # ------------------------------------------------------------------- step
+    def _advance_size(self, dt: float) -> None:
+        if self._size_source is not None:
+            self.size_m = float(self._size_source())
+            return
+        cfg = self.config
+        rate = (self.size_target_m - self.size_m) / cfg.servo_sigma_s
+        rate = max(-cfg.servo_max_rate_m_s, min(cfg.servo_max_rate_m_s, rate))
+        self.size_m = float(np.clip(self.size_m + rate * dt, self.model.size_min_m, self.model.size_max_m))
+
+    def step(self, dt_s: float | None = None) -> PlantState:
+        dt = self.config.dt_s if dt_s is None else dt_s
+        if dt != self.config.dt_s:
+            raise ValueError("the plant integrates with its configured dt_s")
+        self._advance_size(dt)
+        alpha = 1.0 - math.exp(-dt / self._tau_motor)
+        target = self.thrust_cmd_n if not self.crashed else np.zeros(4)
+        self.thrusts_n = self.thrusts_n + alpha * (target - self.thrusts_n)
+        actual = self.thrusts_n * self.motor_scale
+        p = self.truth_params()
+        v_before = self.x[3:6].copy()
+        if self.crashed:
+            self.t_s += dt
+            return self.state()
+        weight = p[0] * GRAVITY_M_S2
+        if self.on_ground and actual.sum() <= weight:
+            # Resting on the ground: level, no motion.
+            self.x[3:6] = 0.0
+            self.x[6:10] = yaw_only(self.x[6:10])
+            self.x[10:13] = 0.0
+            self.x[2] = self.config.ground_z_m
+            self.acc_enu_m_s2 = np.zeros(3)
+        else:
+            x_next = np.asarray(self._step(self.x, actual, p)).ravel()
+            self.on_ground = False
+            if x_next[2] < self.config.ground_z_m:
+                self._touch_down(x_next)
+            self.x = x_next
+            self.acc_enu_m_s2 = (self.x[3:6] - v_before) / dt
+        self.t_s += dt
+        return self.state()
+
+    def _touch_down(self, x: np.ndarray) -> None:
+        tilt = 2 * math.acos(min(1.0, math.sqrt(x[6] ** 2 + x[9] ** 2)))
+        if -x[5] > self.config.crash_speed_m_s or tilt > self.config.crash_tilt_rad:
+            self.crashed = True
+        x[2] = self.config.ground_z_m
+        x[3:6] = 0.0
+        x[10:13] = 0.0
+        x[6:10] = yaw_only(x[6:10])
+        self.on_ground = True
+
+    def state(self) -> PlantState:
+        x = self.x
+        return PlantState(
+            t_s=self.t_s, pos_enu_m=x[0:3].copy(), vel_enu_m_s=x[3:6].copy(), quat_wxyz=x[6:10].copy(),
+            rate_flu_rad_s=x[10:13].copy(), acc_enu_m_s2=self.acc_enu_m_s2.copy(),
+            thrusts_n=self.thrusts_n * self.motor_scale, size_m=self.size_m,
+            on_ground=self.on_ground, crashed=self.crashed,
+        )
