@@ -1,0 +1,61 @@
+"""``morph VEHICLE SIZE``, ``grasp VEHICLE ...``, ``abort VEHICLE``: one-step missions.
+
+Exit 0 when accepted (with ``--wait``: completed), 1 rejected/failed/aborted, 2 bad input.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+from groundstation import common
+from groundstation.follow import send_and_follow
+from onboard.interface.schemas import Abort, EventKind, Grasp, Mission, Morph, Release
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    command = p.prog.split()[-1]
+    p.add_argument("vehicle", help="vehicle id")
+    if command == "morph":
+        p.add_argument("size_m", type=float, metavar="SIZE", help="size in m (0.284 .. 0.414)")
+    elif command == "grasp":
+        p.add_argument("--at", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"),
+                       help="the object's COG, ENU m")
+        p.add_argument("--object", dest="object_id", help="catalogue id (e.g. express_box)")
+        p.add_argument("--dimensions-m", type=float, nargs=3, metavar=("DX", "DY", "DZ"))
+        p.add_argument("--mass-kg", type=float)
+        p.add_argument("--inertia-kg-m2", type=float, nargs=3, metavar=("JXX", "JYY", "JZZ"))
+        p.add_argument("--release-at", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                       help="then release the object there")
+    common.add_common(p)
+    if command != "abort":
+        p.add_argument("--wait", action="store_true", help="follow the mission to its end")
+
+
+def _mission(args: argparse.Namespace) -> Mission:
+    stamp = time.strftime("%H%M%S")
+    if args.command == "morph":
+        return Mission(f"morph-{stamp}", [Morph(args.size_m)])
+    if args.command == "abort":
+        return Mission(f"abort-{stamp}", [Abort()])
+    steps = [Grasp(tuple(args.at), object_id=args.object_id,
+                   dimensions_m=tuple(args.dimensions_m) if args.dimensions_m else None,
+                   mass_kg=args.mass_kg,
+                   inertia_kg_m2=tuple(args.inertia_kg_m2) if args.inertia_kg_m2 else None)]
+    if args.release_at:
+        steps.append(Release(tuple(args.release_at)))
+    return Mission(f"grasp-{stamp}", steps)
+
+
+def run(args: argparse.Namespace) -> int:
+    mission = _mission(args)
+    wait = getattr(args, "wait", False)
+    with common.open_station(args) as gs:
+        outcome = send_and_follow(gs, args.vehicle, mission, timeout_s=args.timeout_s,
+                                  finish_timeout_s=120.0 if wait else None)
+    if outcome.kind == EventKind.MISSION_REJECTED:
+        print(f"{args.command} rejected by {args.vehicle}:")
+        for r in outcome.reply.reasons:
+            print(f"  - {r}")
+        return 1
+    print(f"{args.command} {mission.mission_id}: {outcome.kind.value.removeprefix('mission_')}")
+    return 0 if outcome.kind in (EventKind.MISSION_ACCEPTED, EventKind.MISSION_COMPLETED) else 1

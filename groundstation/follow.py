@@ -1,0 +1,79 @@
+"""Send a mission and follow it to its end through events and telemetry."""
+from __future__ import annotations
+
+import queue
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from onboard.comms.station import GroundStation
+from onboard.errors import LinkTimeout
+from onboard.interface.schemas import (
+    TERMINAL_EVENTS, Event, EventKind, Mission, MissionReply, MissionState, MissionStatus, Telemetry,
+)
+
+_TERMINAL_STATES = {MissionState.COMPLETED: EventKind.MISSION_COMPLETED,
+                    MissionState.FAILED: EventKind.MISSION_FAILED,
+                    MissionState.ABORTED: EventKind.MISSION_ABORTED}
+
+
+@dataclass(frozen=True)
+class Outcome:
+    kind: EventKind  # MISSION_COMPLETED, _FAILED, _ABORTED or _REJECTED
+    reply: MissionReply
+    message: str = ""
+
+    @property
+    def succeeded(self) -> bool:
+        return self.kind == EventKind.MISSION_COMPLETED
+
+
+def send_and_follow(gs: GroundStation, vehicle_id: str, mission: Mission, *, timeout_s: float,
+                    finish_timeout_s: float | None,
+                    on_status: Callable[[MissionStatus], None] = lambda s: None,
+                    on_event: Callable[[Event], None] = lambda e: None) -> Outcome:
+    """Send ``mission``; with ``finish_timeout_s`` None return right after the reply.
+
+    The ground station subscribes first and waits (up to ``timeout_s``) for one telemetry
+    sample, so the vehicle knows the subscriptions before the mission starts (zenoh's
+    declaration race). The end is seen in an event or, if that was lost, in telemetry.
+    """
+    inbox: queue.Queue = queue.Queue(maxsize=1000)
+
+    def put(item) -> None:
+        try:
+            inbox.put_nowait(item)
+        except queue.Full:
+            pass  # telemetry repeats; a lost one does not matter
+
+    gs.subscribe_events(vehicle_id, put)
+    gs.subscribe_telemetry(vehicle_id, put)
+    try:
+        inbox.get(timeout=timeout_s)
+    except queue.Empty:
+        pass  # the vehicle may publish no telemetry: go on, the reply still tells
+    reply = gs.send_mission(vehicle_id, mission, timeout_s)
+    if not reply.accepted:
+        return Outcome(EventKind.MISSION_REJECTED, reply, "; ".join(reply.reasons))
+    if finish_timeout_s is None:
+        return Outcome(EventKind.MISSION_ACCEPTED, reply)
+    deadline = time.monotonic() + finish_timeout_s
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise LinkTimeout(f"mission {mission.mission_id!r} did not end within "
+                              f"{finish_timeout_s:g} s")
+        try:
+            item = inbox.get(timeout=min(remaining, 0.5))
+        except queue.Empty:
+            continue
+        if isinstance(item, Event):
+            if item.mission_id not in (None, mission.mission_id):
+                continue
+            on_event(item)
+            if item.kind in TERMINAL_EVENTS and item.mission_id == mission.mission_id:
+                return Outcome(item.kind, reply, item.message)
+        elif isinstance(item, Telemetry) and item.mission.mission_id == mission.mission_id:
+            on_status(item.mission)
+            if item.mission.state in _TERMINAL_STATES:
+                return Outcome(_TERMINAL_STATES[item.mission.state], reply)

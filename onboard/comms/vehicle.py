@@ -1,0 +1,184 @@
+"""The vehicle's side of Zenoh: liveliness token, telemetry and events, the mission queryable,
+the e-stop subscribers.
+
+Zenoh callbacks never block: a mission query is queued (bounded) and a worker thread decodes,
+validates, calls ``on_mission`` and replies on the concrete key. E-stops call ``on_estop`` at
+once, from the callback: it must be quick and idempotent. ANY sample on an e-stop key stops
+the vehicle, even an undecodable one (fail safe).
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from onboard.comms.config import ZenohConfig, open_session
+from onboard.errors import ProtocolError
+from onboard.interface import keys
+from onboard.interface.schemas import (
+    EStop, Event, EventKind, Mission, MissionReply, Telemetry, decode, encode,
+)
+from onboard.interface.validation import validate_mission
+
+log = logging.getLogger(__name__)
+
+MissionHandler = Callable[[Mission], MissionReply]
+Validator = Callable[[Mission], list[str]]
+MAX_MISSION_BYTES = 64 * 1024
+
+
+class VehicleEndpoint:
+    """Open with a config; :meth:`close` (or ``with``) joins the worker and closes the session."""
+
+    def __init__(self, vehicle_id: str, config: ZenohConfig, on_mission: MissionHandler,
+                 on_estop: Callable[[EStop], None], *, validator: Validator | None = None,
+                 max_mission_bytes: int = MAX_MISSION_BYTES, queue_size: int = 8,
+                 clock: Callable[[], float] = time.monotonic, worker_join_timeout_s: float = 5.0,
+                 telemetry_rate_hz: float | None = None):
+        import zenoh
+
+        self.vehicle_id = keys.check_vehicle_id(vehicle_id)
+        self._on_mission, self._on_estop = on_mission, on_estop
+        self._validate = validator or validate_mission
+        self._max_bytes, self._clock = max_mission_bytes, clock
+        self._join_timeout_s = worker_join_timeout_s
+        self._tel_period_s = 1.0 / telemetry_rate_hz if telemetry_rate_hz else 0.0
+        self._tel_next_s = 0.0
+        self._queries: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._closed = threading.Event()
+        self.counters = {"missions": 0, "rejected": 0, "busy": 0, "estops": 0, "bad_estops": 0}
+        self._session = open_session(config)
+        try:
+            s = self._session
+            self._token = s.liveliness().declare_token(keys.alive(vehicle_id))
+            self._tel_pub = s.declare_publisher(keys.telemetry(vehicle_id))  # DROP: latest matters
+            self._evt_pub = s.declare_publisher(
+                keys.events(vehicle_id), congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE)
+            self._estop_subs = [s.declare_subscriber(k, self._estop_cb)
+                                for k in (keys.estop(None), keys.estop(vehicle_id))]
+            self._worker = threading.Thread(target=self._serve, name=f"mission-{vehicle_id}",
+                                            daemon=True)  # joined in close()
+            self._worker.start()
+            self._queryable = s.declare_queryable(keys.mission(vehicle_id), self._query_cb)
+        except BaseException:
+            self._session.close()
+            raise
+
+    # ------------------------------------------------------------------ publishing
+    def publish_telemetry(self, telemetry: Telemetry) -> bool:
+        """Publish, or skip (False) when called faster than ``telemetry_rate_hz``."""
+        if self._tel_period_s:
+            now = self._clock()
+            if now < self._tel_next_s:
+                return False
+            self._tel_next_s = max(self._tel_next_s + self._tel_period_s, now + self._tel_period_s / 2)
+        self._tel_pub.put(encode(telemetry))
+        return True
+
+    def publish_event(self, kind: EventKind, message: str = "", mission_id: str | None = None,
+                      data: dict[str, Any] | None = None) -> None:
+        """Reliable, congestion control BLOCK: may wait briefly when the link is saturated."""
+        evt = Event(vehicle_id=self.vehicle_id, kind=kind, t_s=self._clock(), message=message,
+                    mission_id=mission_id, data=data or {})
+        self._evt_pub.put(encode(evt))
+
+    # ------------------------------------------------------------------ e-stop
+    def _estop_cb(self, sample) -> None:
+        try:
+            msg = decode(sample.payload.to_bytes(), EStop)
+        except ProtocolError as exc:
+            self.counters["bad_estops"] += 1
+            log.warning("e-stop with an undecodable payload (%s): stopping anyway", exc)
+            msg = EStop(reason="undecodable e-stop", sender="?")
+        self.counters["estops"] += 1
+        try:
+            self._on_estop(msg)
+        except Exception:  # the callback must never kill zenoh's thread
+            log.exception("on_estop raised")
+        if not self._closed.is_set():
+            self.publish_event(EventKind.ESTOP, msg.reason, data={"sender": msg.sender,
+                                                                   "key": str(sample.key_expr)})
+
+    # ------------------------------------------------------------------ missions
+    def _query_cb(self, query) -> None:
+        try:
+            self._queries.put_nowait(query)
+        except queue.Full:
+            self.counters["busy"] += 1
+            self._reply(query, MissionReply(False, "", ["vehicle busy: too many pending missions"],
+                                            self.vehicle_id))
+
+    def _serve(self) -> None:
+        while True:
+            query = self._queries.get()
+            if query is None:
+                return
+            try:
+                self._reply(query, self._handle(query))
+            except Exception:
+                log.exception("mission query failed")
+
+    def _handle(self, query) -> MissionReply:
+        self.counters["missions"] += 1
+        payload = query.payload
+        raw = b"" if payload is None else payload.to_bytes()
+        if len(raw) > self._max_bytes:
+            return self._rejected("", [f"mission payload of {len(raw)} bytes exceeds the "
+                                       f"{self._max_bytes}-byte limit"])
+        try:
+            mission = decode(raw, Mission)
+        except ProtocolError as exc:
+            return self._rejected("", [str(exc)])
+        reasons = self._validate(mission)
+        if reasons:
+            return self._rejected(mission.mission_id, reasons)
+        try:
+            reply = self._on_mission(mission)
+        except Exception as exc:
+            log.exception("on_mission raised")
+            return self._rejected(mission.mission_id, [f"vehicle error: {exc}"])
+        kind = EventKind.MISSION_ACCEPTED if reply.accepted else EventKind.MISSION_REJECTED
+        if not reply.accepted:
+            self.counters["rejected"] += 1
+        self.publish_event(kind, "; ".join(reply.reasons), reply.mission_id)
+        return reply
+
+    def _rejected(self, mission_id: str, reasons: list[str]) -> MissionReply:
+        self.counters["rejected"] += 1
+        log.info("mission %r rejected: %s", mission_id, "; ".join(reasons))
+        self.publish_event(EventKind.MISSION_REJECTED, "; ".join(reasons), mission_id or None)
+        return MissionReply(False, mission_id, reasons, self.vehicle_id)
+
+    def _reply(self, query, reply: MissionReply) -> None:
+        try:
+            query.reply(keys.mission(self.vehicle_id), encode(reply))
+        finally:
+            query.drop()  # finalise now: the caller's get() ends without waiting for GC
+
+    # ------------------------------------------------------------------ lifetime
+    def close(self) -> None:
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        try:
+            self._queryable.undeclare()
+        except Exception:
+            log.debug("queryable already gone", exc_info=True)
+        try:  # the queue may hold queries: the sentinel goes after them
+            self._queries.put(None, timeout=self._join_timeout_s)
+        except queue.Full:
+            log.error("mission queue still full at close")
+        self._worker.join(self._join_timeout_s)
+        if self._worker.is_alive():
+            log.error("mission worker still busy after %.1f s", self._join_timeout_s)
+        self._session.close()
+
+    def __enter__(self) -> "VehicleEndpoint":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

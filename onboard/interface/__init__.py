@@ -1,0 +1,26 @@
+"""The vehicle's public interface to the ground station: msgspec schemas, Zenoh key
+expressions, mission validation and the payload catalogue. Light: never imports casadi,
+numpy or zenoh."""
+from onboard.interface import keys
+from onboard.interface.catalogue import PayloadObject, default_catalogue, load_catalogue
+from onboard.interface.limits import Geofence, VehicleLimits
+from onboard.interface.missionfile import load_limits, load_mission_file
+from onboard.interface.schemas import (
+    SCHEMA_VERSION, TERMINAL_EVENTS, Abort, BatteryState, CrossGap, EStop, Event, EventKind,
+    Figure8, Goto, Grasp, Hold, Land, LinkStatus, Mission, MissionReply, MissionState,
+    MissionStatus, Morph, PayloadState, Pose, Release, SolverStats, Step, Takeoff, Telemetry,
+    Trajectory, decode, encode, from_builtins, step_name, to_builtins,
+)
+from onboard.interface.validation import (
+    MissionContext, MissionEstimate, check_mission, validate_mission,
+)
+
+__all__ = [
+    "keys", "PayloadObject", "default_catalogue", "load_catalogue", "Geofence", "VehicleLimits",
+    "load_limits", "load_mission_file", "SCHEMA_VERSION", "TERMINAL_EVENTS", "Abort",
+    "BatteryState", "CrossGap", "EStop", "Event", "EventKind", "Figure8", "Goto", "Grasp", "Hold",
+    "Land", "LinkStatus", "Mission", "MissionReply", "MissionState", "MissionStatus", "Morph",
+    "PayloadState", "Pose", "Release", "SolverStats", "Step", "Takeoff", "Telemetry",
+    "Trajectory", "decode", "encode", "from_builtins", "step_name", "to_builtins",
+    "MissionContext", "MissionEstimate", "check_mission", "validate_mission",
+]

@@ -1,0 +1,283 @@
+"""Wire schemas shared by the vehicle and the ground station (msgspec, msgpack on Zenoh).
+
+Every top-level message carries ``schema_version``; a message of another version is rejected
+with a reason before its fields are looked at. Commands are strict (unknown fields rejected).
+Units and frames are in the field names (ENU world, FLU body, quaternions [w, x, y, z]).
+"""
+from __future__ import annotations
+
+import enum
+import time
+from typing import Any, TypeVar
+
+import msgspec
+
+from onboard.errors import ProtocolError
+
+SCHEMA_VERSION = 1
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+Vec4 = tuple[float, float, float, float]
+
+
+class _Strict(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Base of every schema: immutable, unknown fields rejected."""
+
+
+# ----------------------------------------------------------------------------- telemetry
+class Pose(_Strict):
+    pos_enu_m: Vec3 = (0.0, 0.0, 0.0)
+    quat_wxyz: Quat = (1.0, 0.0, 0.0, 0.0)
+
+
+class PayloadState(_Strict):
+    attached: bool = False
+    mass_kg: float = 0.0  # mass the controller uses (known, or the estimate once adopted)
+    mass_estimate_kg: float | None = None  # online estimate, None when not estimating
+
+
+class BatteryState(_Strict):
+    voltage_v: float = float("nan")
+    remaining_frac: float = float("nan")
+
+
+class MissionState(str, enum.Enum):
+    IDLE = "idle"
+    RUNNING = "running"
+    COMPLETED = "completed"
+    FAILED = "failed"
+    ABORTED = "aborted"
+
+
+class MissionStatus(_Strict):
+    mission_id: str | None = None
+    state: MissionState = MissionState.IDLE
+    step_index: int = -1  # index into Mission.steps, -1 before the first step
+    step_name: str = ""
+    progress_frac: float = 0.0  # whole mission, 0..1
+
+
+class LinkStatus(_Strict):
+    state: str = "disconnected"  # the link's connection-state enum value, as a string
+    rx: int = 0
+    tx: int = 0
+    errors: int = 0
+    reconnects: int = 0
+
+
+class SolverStats(_Strict):
+    controller: str = ""  # "nmpc" | "pid" | "lqr"
+    status: str = ""
+    solve_ms: float = 0.0
+
+
+class Telemetry(_Strict):
+    vehicle_id: str
+    t_s: float  # vehicle monotonic clock
+    schema_version: int = SCHEMA_VERSION
+    pose: Pose = Pose()
+    vel_enu_m_s: Vec3 = (0.0, 0.0, 0.0)
+    size_m: float = 0.414
+    size_target_m: float = 0.414
+    payload: PayloadState = PayloadState()
+    thrusts_n: Vec4 = (0.0, 0.0, 0.0, 0.0)
+    battery: BatteryState = BatteryState()
+    mission: MissionStatus = MissionStatus()
+    mavlink: LinkStatus = LinkStatus()
+    servo: LinkStatus = LinkStatus()
+    solver: SolverStats = SolverStats()
+
+
+# ----------------------------------------------------------------------------- events
+class EventKind(str, enum.Enum):
+    MISSION_ACCEPTED = "mission_accepted"
+    MISSION_REJECTED = "mission_rejected"
+    MISSION_STARTED = "mission_started"
+    STEP_DONE = "step_done"
+    MISSION_COMPLETED = "mission_completed"
+    MISSION_FAILED = "mission_failed"
+    MISSION_ABORTED = "mission_aborted"
+    FAULT = "fault"
+    ESTOP = "estop"  # the vehicle obeyed an e-stop (its acknowledgement)
+
+
+#: Event kinds that end a mission.
+TERMINAL_EVENTS = frozenset(
+    {EventKind.MISSION_COMPLETED, EventKind.MISSION_FAILED, EventKind.MISSION_ABORTED,
+     EventKind.MISSION_REJECTED}
+)
+
+
+class Event(_Strict):
+    vehicle_id: str
+    kind: EventKind
+    t_s: float
+    message: str = ""
+    mission_id: str | None = None
+    data: dict[str, Any] = {}
+    schema_version: int = SCHEMA_VERSION
+
+
+# ----------------------------------------------------------------------------- missions
+class _Step(_Strict, tag_field="type"):
+    """A mission primitive; the TOML/msgpack field ``type`` selects it."""
+
+
+class Takeoff(_Step, tag="takeoff"):
+    altitude_m: float  # ENU z of the hover point (the ground is z = 0)
+
+
+class Land(_Step, tag="land"):
+    pass
+
+
+class Hold(_Step, tag="hold"):
+    duration_s: float
+
+
+class Goto(_Step, tag="goto"):
+    pos_enu_m: Vec3
+    speed_m_s: float = 0.5
+
+
+class Abort(_Step, tag="abort"):
+    """Abort the running mission at once (hover in place). Only valid as a mission's only step."""
+
+
+class Morph(_Step, tag="morph"):
+    size_m: float
+
+
+class Trajectory(_Step, tag="trajectory"):
+    waypoints_enu_m: list[Vec3]
+    v_max_m_s: float
+
+
+class Figure8(_Step, tag="figure8"):
+    """x = cx + L/2 sin(th), y = cy + W/2 sin(2 th), z = cz; ``size_m`` None = morph continuously."""
+
+    v_max_m_s: float
+    size_m: float | None = None
+    loops: int = 1
+    centre_enu_m: Vec3 | None = None  # None: the position at the start of the step
+    length_m: float = 3.0
+    width_m: float = 1.5
+
+
+class CrossGap(_Step, tag="cross_gap"):
+    """Fly through a rectangular opening; shrink to ``pass_size_m`` before it, restore after.
+
+    ``normal_enu`` is the crossing direction. For a horizontal crossing (a slot in a wall)
+    ``width_m`` is the horizontal and ``height_m`` the vertical extent of the opening; for a
+    vertical crossing (a frame lying flat) both are horizontal extents.
+    """
+
+    centre_enu_m: Vec3
+    normal_enu: Vec3
+    width_m: float
+    height_m: float
+    speed_m_s: float
+    pass_size_m: float | None = None  # None: the largest size that clears the opening
+    approach_m: float = 1.0  # distance before and after the opening's plane
+
+
+class Grasp(_Step, tag="grasp"):
+    """Fly below the object, rise so it sits in the ring, contract until it is held.
+
+    Give the object as a catalogue ``object_id``; OR ``dimensions_m`` + ``mass_kg`` +
+    ``inertia_kg_m2`` (principal, about its own COG); OR ``dimensions_m`` alone (unknown mass:
+    estimated in flight). ``dimensions_m`` is (x, y, z) with z vertical.
+    """
+
+    object_pos_enu_m: Vec3  # the object's COG
+    object_id: str | None = None
+    dimensions_m: Vec3 | None = None
+    mass_kg: float | None = None
+    inertia_kg_m2: Vec3 | None = None
+
+
+class Release(_Step, tag="release"):
+    pos_enu_m: Vec3  # fly there, expand to L size: the object drops
+
+
+Step = Takeoff | Land | Hold | Goto | Abort | Morph | Trajectory | Figure8 | CrossGap | Grasp | Release
+
+
+def step_name(step: Step) -> str:
+    return type(step).__struct_config__.tag
+
+
+class Mission(_Strict):
+    mission_id: str
+    steps: list[Step]
+    description: str = ""
+    schema_version: int = SCHEMA_VERSION
+
+
+class MissionReply(_Strict):
+    accepted: bool
+    mission_id: str
+    reasons: list[str] = []
+    vehicle_id: str = ""
+    schema_version: int = SCHEMA_VERSION
+
+
+class EStop(_Strict):
+    reason: str = "operator e-stop"
+    sender: str = ""
+    t_unix_s: float = msgspec.field(default_factory=time.time)
+    schema_version: int = SCHEMA_VERSION
+
+
+# ----------------------------------------------------------------------------- codec
+T = TypeVar("T")
+
+
+class _Versioned(msgspec.Struct):
+    schema_version: int
+
+
+_ENCODER = msgspec.msgpack.Encoder()
+_VERSION_DECODER = msgspec.msgpack.Decoder(_Versioned)
+_DECODERS: dict[type, msgspec.msgpack.Decoder] = {}
+
+
+def encode(msg: msgspec.Struct) -> bytes:
+    """Encode a schema message to msgpack."""
+    return _ENCODER.encode(msg)
+
+
+def _check_version(version: int) -> None:
+    if version != SCHEMA_VERSION:
+        raise ProtocolError(
+            f"unsupported schema_version {version} (this build speaks {SCHEMA_VERSION})"
+        )
+
+
+def decode(data: bytes | memoryview, cls: type[T]) -> T:
+    """Decode and validate msgpack bytes; :class:`ProtocolError` with the reason otherwise."""
+    try:
+        _check_version(_VERSION_DECODER.decode(data).schema_version)
+        dec = _DECODERS.get(cls)
+        if dec is None:
+            dec = _DECODERS[cls] = msgspec.msgpack.Decoder(cls)
+        return dec.decode(data)
+    except msgspec.DecodeError as exc:  # ValidationError is a DecodeError
+        raise ProtocolError(f"malformed {cls.__name__}: {exc}") from None
+
+
+def from_builtins(obj: Any, cls: type[T]) -> T:
+    """Convert parsed TOML/JSON (dicts and lists) into a schema message, same rules as decode."""
+    try:
+        if not isinstance(obj, dict):
+            raise msgspec.ValidationError(f"expected a table, got {type(obj).__name__}")
+        _check_version(msgspec.convert(obj, _Versioned).schema_version)
+        return msgspec.convert(obj, cls)
+    except msgspec.ValidationError as exc:
+        raise ProtocolError(f"malformed {cls.__name__}: {exc}") from None
+
+
+def to_builtins(msg: msgspec.Struct) -> Any:
+    """Dicts/lists/str/float for JSON logs and display."""
+    return msgspec.to_builtins(msg)

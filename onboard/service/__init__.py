@@ -1,0 +1,1 @@
+"""The onboard service: configuration, the 100 Hz control loop, flight log."""

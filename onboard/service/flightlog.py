@@ -1,0 +1,229 @@
+"""The MCAP flight log (docs/flightlog.md): a non-blocking writer and a tolerant reader.
+
+The 100 Hz loop calls :meth:`FlightLogWriter.log`, which encodes the message (JSON) and puts it
+into a bounded queue without waiting; a full queue drops the message and counts it. A writer
+thread puts messages into MCAP chunks and closes a chunk at least every ``flush_interval_s``
+(0.5 s), so a ``kill -9`` loses at most about that much. :func:`read_flight_log` reads a file
+whose tail was cut off by such a kill.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def _num() -> dict:
+    return {"type": ["number", "null"]}
+
+
+def _vec(n: int) -> dict:
+    return {"type": "array", "items": _num(), "minItems": n, "maxItems": n}
+
+
+def _str() -> dict:
+    return {"type": "string"}
+
+
+_LINK = {"type": "object", "properties": {
+    "state": _str(), "rx": _num(), "tx": _num(), "errors": _num(), "reconnects": _num()}}
+
+#: topic -> the properties of its JSON Schema (every message also has ``t_s``).
+CHANNELS: dict[str, dict[str, Any]] = {
+    "/state": {"pos_enu_m": _vec(3), "vel_enu_m_s": _vec(3), "quat_wxyz": _vec(4),
+               "rate_flu_rad_s": _vec(3)},
+    "/reference": {"pos_enu_m": _vec(3), "vel_enu_m_s": _vec(3), "quat_wxyz": _vec(4),
+                   "rate_flu_rad_s": _vec(3), "thrusts_n": _vec(4)},
+    "/commands": {"mode": {"enum": ["motors", "rates"]}, "motor_cmd": _vec(4),
+                  "rate_flu_rad_s": _vec(3), "thrust_norm": _num()},
+    "/thrusts": {"thrusts_n": _vec(4)},
+    "/size": {"size_m": _num(), "target_m": _num(), "predicted_m": _num()},
+    "/solver": {"controller": _str(), "status": _str(), "solve_ms": _num(), "step_ms": _num(),
+                "deadline_miss": {"type": "boolean"}},
+    "/links": {"mavlink": _LINK, "servo": _LINK, "zenoh": _LINK},
+    "/events": {"kind": _str(), "message": _str(), "data": {"type": "object"}},
+    "/payload": {"attached": {"type": "boolean"}, "mass_kg": _num(),
+                 "mass_estimate_kg": _num(), "cog_m": _vec(3)},
+    "/mission": {"mission_id": {"type": ["string", "null"]}, "state": _str(),
+                 "step_index": _num(), "step_name": _str(), "progress_frac": _num()},
+}
+
+
+def json_schema(topic: str, properties: dict[str, Any]) -> bytes:
+    return json.dumps({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": topic, "type": "object",
+        "properties": {"t_s": {"type": "number", "description": "service monotonic clock, s"},
+                       **properties},
+        "required": ["t_s"],
+    }).encode()
+
+
+def default_log_path(directory: str | Path = "logs") -> Path:
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    return Path(directory) / f"flight-{stamp}.mcap"
+
+
+def _enc_hook(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise NotImplementedError(f"cannot log {type(obj).__name__}")
+
+
+class FlightLogWriter:
+    """``with FlightLogWriter(path) as flog: flog.log("/state", t_s, {...})``."""
+
+    def __init__(self, path: str | Path, *, queue_size: int = 4096, flush_interval_s: float = 0.5,
+                 extra_channels: dict[str, dict[str, Any]] | None = None):
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.flush_interval_s = flush_interval_s
+        self.dropped = 0
+        self.written = 0
+        self._encoder = msgspec.json.Encoder(enc_hook=_enc_hook)
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="ringrotor")
+        self._channels: dict[str, int] = {}
+        for topic, props in {**CHANNELS, **(extra_channels or {})}.items():
+            sid = self._writer.register_schema(topic.strip("/"), "jsonschema", json_schema(topic, props))
+            self._channels[topic] = self._writer.register_channel(topic, "json", sid)
+        self._writer.flush()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="flightlog", daemon=True)
+        self._thread.start()
+
+    def log(self, topic: str, t_s: float, fields: dict[str, Any]) -> bool:
+        """Queue one message (never blocks). False when dropped (queue full or closed)."""
+        channel = self._channels.get(topic)
+        if channel is None:
+            raise KeyError(f"unknown flight-log topic {topic!r}")
+        if self._closed:
+            return False
+        data = self._encoder.encode({"t_s": t_s, **fields})
+        try:
+            self._queue.put_nowait((channel, time.time_ns(), data))
+            return True
+        except queue.Full:
+            self.dropped += 1
+            return False
+
+    def _run(self) -> None:
+        seq: dict[int, int] = {}
+        last_flush = time.monotonic()
+        while True:
+            try:
+                item = self._queue.get(timeout=self.flush_interval_s / 2)
+            except queue.Empty:
+                item = ()
+            if item is None:
+                break
+            if item:
+                channel, log_time_ns, data = item
+                seq[channel] = seq.get(channel, 0) + 1
+                self._writer.add_message(channel, log_time_ns, data, log_time_ns, seq[channel])
+                self.written += 1
+            now = time.monotonic()
+            if now - last_flush >= self.flush_interval_s:
+                self._writer.flush()  # closes the chunk: readable after a kill -9
+                last_flush = now
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Write what is queued, the summary and the footer."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._queue.put(None, timeout=timeout_s)
+        except queue.Full:
+            log.error("flight log queue still full at close")
+        self._thread.join(timeout_s)
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+        if self.dropped:
+            log.warning("flight log %s: %d messages dropped", self.path, self.dropped)
+
+    def __enter__(self) -> "FlightLogWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# ----------------------------------------------------------------------------- reader
+@dataclass
+class Topic:
+    name: str
+    messages: list[dict[str, Any]] = field(default_factory=list)
+    log_time_ns: list[int] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.messages)
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return self.array("t_s")
+
+    def array(self, name: str) -> np.ndarray:
+        """A field as a float array, shape (N,) or (N, k); missing/None values are NaN."""
+        rows = [m.get(name) for m in self.messages]
+        width = next((len(r) for r in rows if isinstance(r, list)), None)
+        if width is None:
+            return np.array([np.nan if r is None else r for r in rows], dtype=float)
+        nan_row = [np.nan] * width
+        return np.array([[np.nan if v is None else v for v in r] if isinstance(r, list)
+                         and len(r) == width else nan_row for r in rows], dtype=float)
+
+
+@dataclass
+class FlightLog:
+    path: Path
+    topics: dict[str, Topic]
+    truncated: bool = False  # the file ended early (writer killed): read up to the last good chunk
+
+    def __getitem__(self, topic: str) -> Topic:
+        return self.topics.get(topic) or Topic(topic)
+
+
+def read_flight_log(path: str | Path) -> FlightLog:
+    """Every message of a flight log, per topic, in file order. Tolerates a truncated tail."""
+    from mcap.records import Channel, Footer, Message
+    from mcap.stream_reader import StreamReader
+
+    path = Path(path)
+    channels: dict[int, str] = {}
+    topics: dict[str, Topic] = {}
+    complete = False
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, record_size_limit=256 * 2**20).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                    topics.setdefault(record.topic, Topic(record.topic))
+                elif isinstance(record, Message):
+                    topic = topics[channels[record.channel_id]]
+                    topic.messages.append(json.loads(record.data))
+                    topic.log_time_ns.append(record.log_time)
+                elif isinstance(record, Footer):
+                    complete = True
+        except Exception as exc:  # a cut record or chunk: keep what was read before it
+            log.info("flight log %s ends early: %s", path, exc or type(exc).__name__)
+    return FlightLog(path, topics, truncated=not complete)
