@@ -1,0 +1,164 @@
+"""Differential flatness: flat outputs → attitude, body rates, angular acceleration, rotor thrusts.
+
+Mellinger & Kumar 2011, with the yaw construction and rotor-drag terms of Faessler et al. 2018.
+Dynamics as in :mod:`onboard.model.dynamics`: m a = T z_B − R D Rᵀ v + f_ext + m g, g = (0, 0, −9.81).
+
+- Thrust direction: z_B ∥ α = a − g − f_ext/m + (d_xy/m) v, d_xy = (d_x + d_y)/2 (exact when
+  d_x = d_y, as in the default model; without drag and f_ext it is z_B ∥ a − g).
+- Heading (Faessler 2018): x_B = (y_C × z_B)/‖y_C × z_B‖, y_C = (−sin ψ, cos ψ, 0); y_B = z_B × x_B.
+- Collective thrust: T = z_Bᵀ (m (a − g) − f_ext) + d_z z_Bᵀ v.
+- Body rates from ż_B (jerk): ω_x = −y_Bᵀ ż_B, ω_y = x_Bᵀ ż_B; ω_z from the yaw constraint
+  x_Bᵀ y_C = 0: ω_z = (ω_y z_Bᵀ y_C + ψ̇ x_Bᵀ x_C) / y_Bᵀ y_C.
+- Angular acceleration from z̈_B (snap) and ψ̈ by differentiating the same relations.
+- Torque τ = J ω̇ + ω × J ω − τ_ext, and rotor thrusts t = H⁻¹ [T, τ] per stage.
+
+Everything is vectorised over samples; vectors are handled as component-first (3, M) arrays.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from onboard.control.trajectories.template import FlatOutputs
+from onboard.model import layout
+from onboard.model.vehicle import GRAVITY_M_S2
+
+_E = layout.IDX
+_J_ORDER = layout.SL_INERTIA.start + np.array([0, 3, 4, 3, 1, 5, 4, 5, 2])   # full 3x3 from 6 entries
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def normalize_derivs(u, du, ddu):
+    """n = u/‖u‖ and its first two time derivatives, from u, u̇, ü (component-first arrays)."""
+    r = np.sqrt(_dot(u, u))
+    n = u / r
+    dr = _dot(n, du)
+    dn = (du - dr * n) / r
+    ddr = _dot(dn, du) + _dot(n, ddu)
+    ddn = (ddu - ddr * n - 2.0 * dr * dn) / r
+    return n, dn, ddn
+
+
+def body_axes(z_b: np.ndarray, yaw_rad) -> tuple[np.ndarray, np.ndarray]:
+    """x_B, y_B (component-first) for the thrust direction z_B and yaw ψ (Faessler 2018)."""
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    u = np.array([c * z_b[2], s * z_b[2], -s * z_b[1] - c * z_b[0]])   # y_C × z_B
+    x_b = u / np.sqrt(_dot(u, u))
+    return x_b, _cross(z_b, x_b)
+
+
+def rot_to_quat(rot: np.ndarray, continuous: bool = False) -> np.ndarray:
+    """(M, 4) [w, x, y, z] from (M, 3, 3) rotation matrices (Shepperd's method).
+
+    Each quaternion has w >= 0; with ``continuous`` the signs are instead made continuous along
+    the samples (only differs when a rotation passes 180°)."""
+    r = rot
+    tr = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
+    if np.all(tr > -0.5):                                   # fast path: rotation angle < 139°
+        w4 = 2.0 * np.sqrt(1.0 + tr)
+        q = np.empty((r.shape[0], 4))
+        q[:, 0] = 0.25 * w4
+        q[:, 1] = (r[:, 2, 1] - r[:, 1, 2]) / w4
+        q[:, 2] = (r[:, 0, 2] - r[:, 2, 0]) / w4
+        q[:, 3] = (r[:, 1, 0] - r[:, 0, 1]) / w4
+        return q
+    cand = np.stack([
+        [1 + tr, r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]],
+        [r[:, 2, 1] - r[:, 1, 2], 1 + 2 * r[:, 0, 0] - tr, r[:, 0, 1] + r[:, 1, 0], r[:, 0, 2] + r[:, 2, 0]],
+        [r[:, 0, 2] - r[:, 2, 0], r[:, 0, 1] + r[:, 1, 0], 1 + 2 * r[:, 1, 1] - tr, r[:, 1, 2] + r[:, 2, 1]],
+        [r[:, 1, 0] - r[:, 0, 1], r[:, 0, 2] + r[:, 2, 0], r[:, 1, 2] + r[:, 2, 1], 1 + 2 * r[:, 2, 2] - tr],
+    ])                                                       # (4 cases, 4 comps, M)
+    best = np.argmax(np.stack([tr, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]]), axis=0)
+    q = cand[best, :, np.arange(r.shape[0])]                # (M, 4), case `best` ∝ q_best · q
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
+    if continuous and q.shape[0] > 1:
+        flips = np.sign(np.sum(q[1:] * q[:-1], axis=1))
+        q[1:] *= np.cumprod(np.where(flips == 0, 1.0, flips))[:, None]
+    return q
+
+
+def inertia_matrices(params: np.ndarray) -> np.ndarray:
+    """(M, 3, 3) inertia about the COG from stage parameter rows."""
+    return params[:, _J_ORDER].reshape(-1, 3, 3)
+
+
+def allocation_matrices(params: np.ndarray, spin_signs: np.ndarray) -> np.ndarray:
+    """(M, 4, 4) allocation H with [T, τ] = H t from stage parameter rows (as allocation.py)."""
+    m = params.shape[0]
+    xy = params[:, layout.SL_MOTOR_XY].reshape(m, 4, 2)
+    h = np.empty((m, 4, 4))
+    h[:, 0] = 1.0
+    h[:, 1] = xy[:, :, 1] - params[:, _E["cog_y_m"], None]
+    h[:, 2] = params[:, _E["cog_x_m"], None] - xy[:, :, 0]
+    h[:, 3] = params[:, _E["kappa_m"], None] * spin_signs[None, :]
+    return h
+
+
+@dataclass
+class FlatState:
+    """Full state and wrench along a flat trajectory. Shapes (M, …)."""
+
+    rot: np.ndarray                  # (M, 3, 3) body FLU → world ENU
+    quat_wxyz: np.ndarray            # (M, 4), sign continuous along the samples
+    rate_flu_rad_s: np.ndarray       # (M, 3)
+    ang_acc_flu_rad_s2: np.ndarray   # (M, 3)
+    thrust_n: np.ndarray             # (M,) collective
+    torque_flu_nm: np.ndarray        # (M, 3)
+
+
+def flat_state(flat: FlatOutputs, params: np.ndarray, use_drag: bool = True) -> FlatState:
+    """State, collective thrust and torque along ``flat``; ``params`` (M, N_PARAMS) per sample."""
+    mass = params[:, _E["mass_kg"]]
+    drag = params[:, layout.SL_DRAG].T if use_drag else np.zeros((3, mass.shape[0]))
+    d_xy = 0.5 * (drag[0] + drag[1]) / mass
+    v, a, j, s = flat.vel_enu_m_s.T, flat.acc_enu_m_s2.T, flat.jerk_enu_m_s3.T, flat.snap_enu_m_s4.T
+    mg = a * mass - params[:, layout.SL_F_EXT].T              # m (a − g) − f_ext
+    mg[2] += GRAVITY_M_S2 * mass
+    z, dz, ddz = normalize_derivs(mg / mass + d_xy * v, j + d_xy * a, s + d_xy * j)
+    yaw, dyaw, ddyaw = flat.yaw_rad, flat.yaw_rate_rad_s, flat.yaw_acc_rad_s2
+    x, y = body_axes(z, yaw)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+
+    def dot_xc(u):                                            # uᵀ x_C, x_C = (cos ψ, sin ψ, 0)
+        return u[0] * cy + u[1] * sy
+
+    def dot_yc(u):                                            # uᵀ y_C, y_C = (−sin ψ, cos ψ, 0)
+        return u[1] * cy - u[0] * sy
+
+    wx, wy = -_dot(y, dz), _dot(x, dz)
+    zy, xx, yy = dot_yc(z), dot_xc(x), dot_yc(y)
+    wz = (wy * zy + dyaw * xx) / yy
+    # z̈_B = (ω̇_y + ω_x ω_z) x_B + (ω_y ω_z − ω̇_x) y_B − (ω_x² + ω_y²) z_B
+    dwx = wy * wz - _dot(y, ddz)
+    dwy = _dot(x, ddz) - wx * wz
+    # d/dt of ω_z (y_Bᵀy_C) = ω_y (z_Bᵀy_C) + ψ̇ (x_Bᵀx_C), with ẏ_C = −ψ̇ x_C, ẋ_C = ψ̇ y_C,
+    # ẋ_B = ω_z y_B − ω_y z_B, ẏ_B = −ω_z x_B + ω_x z_B
+    d_yy = -wz * dot_yc(x) + wx * zy - dyaw * dot_xc(y)
+    d_zy = dot_yc(dz) - dyaw * dot_xc(z)
+    d_xx = wz * dot_xc(y) - wy * dot_xc(z)
+    dwz = (dwy * zy + wy * d_zy + ddyaw * xx + dyaw * d_xx - wz * d_yy) / yy
+    rot = np.stack([x.T, y.T, z.T], axis=2)
+    rate = np.array([wx, wy, wz])
+    ang_acc = np.array([dwx, dwy, dwz]).T
+    thrust = _dot(z, mg) + drag[2] * _dot(z, v)
+    inertia = inertia_matrices(params)
+    j_w = np.einsum("mij,jm->im", inertia, rate)
+    torque = np.einsum("mij,mj->mi", inertia, ang_acc) + _cross(rate, j_w).T - params[:, layout.SL_TAU_EXT]
+    return FlatState(rot, rot_to_quat(rot, continuous=True), rate.T, ang_acc, thrust, torque)
+
+
+def rotor_thrusts(params: np.ndarray, thrust_n: np.ndarray, torque_flu_nm: np.ndarray,
+                  spin_signs: np.ndarray, thrust_min_n: float, thrust_max_n: float) -> np.ndarray:
+    """(M, 4) exact allocation inverse per stage, clipped to the motor limits."""
+    wrench = np.column_stack([thrust_n, torque_flu_nm])[:, :, None]
+    t = np.linalg.solve(allocation_matrices(params, spin_signs), wrench)[:, :, 0]
+    return np.clip(t, thrust_min_n, thrust_max_n)

@@ -1,0 +1,103 @@
+"""Simple mission segments: hold a point, straight-line goto, vertical takeoff/landing, and a
+sequence that chains any trajectories end to end."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from onboard.control.trajectories.smoothstep import peak_factors, smoothstep
+from onboard.control.trajectories.template import FlatOutputs, Trajectory, as_times
+from onboard.errors import ConfigError
+
+
+def _positive(name: str, value: float) -> float:
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"{name} must be > 0, got {value!r}")
+    return float(value)
+
+
+class Goto:
+    """Straight line from ``start`` to ``goal`` (yaw interpolated alike) along a smoothstep.
+
+    ``degree=5`` is the minimum-jerk profile, ``degree=7`` (default) the minimum-snap one, whose
+    jerk is zero at both ends so the reference body rates do not step. The duration is the
+    shortest that keeps the peak speed <= ``v_max_m_s`` and the peak acceleration <= ``a_max_m_s2``.
+    """
+
+    def __init__(self, start_enu_m, goal_enu_m, *, v_max_m_s: float = 1.0, a_max_m_s2: float = 2.0,
+                 yaw_start_rad: float = 0.0, yaw_goal_rad: float | None = None,
+                 yaw_rate_max_rad_s: float = 1.0, degree: int = 7, duration_s: float | None = None):
+        self.start_enu_m = np.asarray(start_enu_m, dtype=float).reshape(3)
+        self.goal_enu_m = np.asarray(goal_enu_m, dtype=float).reshape(3)
+        self.yaw_start_rad = float(yaw_start_rad)
+        yaw_goal = self.yaw_start_rad if yaw_goal_rad is None else float(yaw_goal_rad)
+        # shortest way round
+        self.yaw_delta_rad = (yaw_goal - self.yaw_start_rad + math.pi) % (2 * math.pi) - math.pi
+        self.degree = degree
+        dist = float(np.linalg.norm(self.goal_enu_m - self.start_enu_m))
+        s1, s2 = peak_factors(degree)
+        if duration_s is None:
+            duration_s = max(s1 * dist / _positive("v_max_m_s", v_max_m_s),
+                             math.sqrt(s2 * dist / _positive("a_max_m_s2", a_max_m_s2)),
+                             s1 * abs(self.yaw_delta_rad) / _positive("yaw_rate_max_rad_s", yaw_rate_max_rad_s),
+                             0.1)
+        self.duration_s = _positive("duration_s", duration_s)
+
+    def sample(self, t_s) -> FlatOutputs:
+        t = as_times(t_s)
+        s = smoothstep(t / self.duration_s, self.degree)
+        s *= (1.0 / self.duration_s) ** np.arange(5)[:, None]
+        pos = s[:, :, None] * (self.goal_enu_m - self.start_enu_m)
+        pos[0] += self.start_enu_m
+        yaw = s[:3] * self.yaw_delta_rad
+        yaw[0] += self.yaw_start_rad
+        return FlatOutputs.from_derivatives(t, pos, yaw)
+
+
+class Hold(Goto):
+    """Hover at a point for ``duration_s``."""
+
+    def __init__(self, pos_enu_m, duration_s: float, yaw_rad: float = 0.0):
+        super().__init__(pos_enu_m, pos_enu_m, yaw_start_rad=yaw_rad, duration_s=duration_s)
+
+
+def takeoff(ground_enu_m, height_m: float, *, v_max_m_s: float = 0.5, a_max_m_s2: float = 1.0,
+            yaw_rad: float = 0.0) -> Goto:
+    """Vertical climb from ``ground_enu_m`` to ``height_m`` above it."""
+    g = np.asarray(ground_enu_m, dtype=float)
+    return Goto(g, g + [0.0, 0.0, _positive("height_m", height_m)], v_max_m_s=v_max_m_s,
+                a_max_m_s2=a_max_m_s2, yaw_start_rad=yaw_rad)
+
+
+def land(pos_enu_m, ground_z_m: float = 0.0, *, v_max_m_s: float = 0.3, a_max_m_s2: float = 1.0,
+         yaw_rad: float = 0.0) -> Goto:
+    """Vertical descent from ``pos_enu_m`` down to ``ground_z_m``."""
+    p = np.asarray(pos_enu_m, dtype=float)
+    return Goto(p, [p[0], p[1], ground_z_m], v_max_m_s=v_max_m_s, a_max_m_s2=a_max_m_s2, yaw_start_rad=yaw_rad)
+
+
+class Sequence:
+    """Trajectories flown one after another; each starts where (and when) the previous ends."""
+
+    def __init__(self, parts: list[Trajectory]):
+        if not parts:
+            raise ConfigError("a trajectory sequence needs at least one part")
+        self.parts = list(parts)
+        self.start_times_s = np.concatenate([[0.0], np.cumsum([p.duration_s for p in self.parts])])
+        self.duration_s = float(self.start_times_s[-1])
+
+    def sample(self, t_s) -> FlatOutputs:
+        t = as_times(t_s)
+        idx = np.clip(np.searchsorted(self.start_times_s, t, side="right") - 1, 0, len(self.parts) - 1)
+        out = None
+        for i in np.unique(idx):
+            sel = idx == i
+            f = self.parts[i].sample(t[sel] - self.start_times_s[i])
+            if out is None:
+                out = FlatOutputs(*(np.zeros((t.shape[0],) + getattr(f, k).shape[1:])
+                                    for k in FlatOutputs.__dataclass_fields__))
+            for k in FlatOutputs.__dataclass_fields__:
+                getattr(out, k)[sel] = getattr(f, k)
+        out.t_s = t
+        return out
