@@ -1,0 +1,120 @@
+"""Typed, validated configuration of the onboard service (TOML, versioned).
+
+See config/onboard.example.toml for a documented example. Unknown keys and wrong types are
+errors that name the file and the field.
+"""
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import msgspec
+
+from onboard.errors import ConfigError
+
+SCHEMA_VERSION = 1
+PosFloat = Annotated[float, msgspec.Meta(gt=0)]
+
+
+class _S(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    pass
+
+
+class MavlinkSection(_S):
+    url: str = "udpin:127.0.0.1:14540"          # pymavlink URL: udpin:/udpout:/udp: or a serial device
+    baud: int = 921600                          # for a serial URL
+    offboard_mode: Literal["motors", "rates"] = "motors"
+    source_system: int = 1
+    source_component: int = 191                 # MAV_COMP_ID_ONBOARD_COMPUTER
+    target_system: int = 1
+    connect_timeout_s: PosFloat = 10.0
+    command_timeout_s: PosFloat = 1.5
+    signing_key_file: str | None = None         # file holding 64 hex chars; never logged
+    state_timeout_s: PosFloat = 0.1             # no state estimate for this long = state dropout
+
+
+class ServoSection(_S):
+    enabled: bool = True
+    url: str = "/dev/ringservo"                 # pyserial URL; a pty path in the HIL bench
+    baud: int = 115200
+    timeout_s: PosFloat = 0.5
+    expected_firmware: str | None = None        # preflight: the version the board must report
+    keepalive_hz: PosFloat = 20.0               # target frames also feed the board's 250 ms watchdog
+
+
+class ControlSection(_S):
+    controller: Literal["nmpc", "pid", "lqr"] = "nmpc"
+    fallback: Literal["pid", "lqr"] = "lqr"
+    rate_hz: PosFloat = 100.0
+    stage_params: Literal["morph_aware", "frozen"] = "morph_aware"
+    servo_sigma_s: PosFloat = 0.15              # first-order servo time constant for the prediction
+    solver_cache_dir: str | None = None         # default ~/.cache/ringrotor/nmpc
+
+
+class MissionSection(_S):
+    autostart: Literal["none", "builtin"] = "none"   # "builtin": fly the built-in sequence at start
+    telemetry_rate_hz: PosFloat = 20.0
+    gs_loss_timeout_s: PosFloat = 3.0           # no ground-station heartbeat: finish segment, hold
+    low_battery_frac: float = 0.15              # land below this remaining fraction
+    geofence_min_enu_m: tuple[float, float, float] = (-5.0, -5.0, 0.0)
+    geofence_max_enu_m: tuple[float, float, float] = (5.0, 5.0, 3.0)
+
+
+class LogSection(_S):
+    dir: str = "logs"
+    enabled: bool = True
+
+
+class ServiceConfig(_S):
+    schema_version: int
+    vehicle_id: str = "rr1"
+    vehicle_model: str | None = None            # vehicle TOML; default: the packaged one
+    mavlink: MavlinkSection = MavlinkSection()
+    servo: ServoSection = ServoSection()
+    control: ControlSection = ControlSection()
+    mission: MissionSection = MissionSection()
+    log: LogSection = LogSection()
+    zenoh: dict[str, Any] | None = None        # onboard.comms.config.ZenohConfig; None = no Zenoh
+
+
+def load_service_config(path: str | Path) -> ServiceConfig:
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"cannot read config {path}: {exc.strerror}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    return service_config_from_dict(raw, str(path))
+
+
+def service_config_from_dict(raw: dict, source: str = "<dict>") -> ServiceConfig:
+    if raw.get("schema_version") != SCHEMA_VERSION:
+        raise ConfigError(f"{source}: schema_version {raw.get('schema_version')!r} is not supported "
+                          f"(expected {SCHEMA_VERSION})")
+    try:
+        cfg = msgspec.convert(raw, ServiceConfig)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(f"{source}: {exc}") from exc
+    if cfg.zenoh is not None:
+        from onboard.comms.config import zenoh_config_from_table
+
+        zenoh_config_from_table(cfg.zenoh, f"{source}: zenoh")
+    if not 0.0 <= cfg.mission.low_battery_frac < 1.0:
+        raise ConfigError(f"{source}: mission.low_battery_frac must be in [0, 1)")
+    if cfg.mavlink.signing_key_file is not None and not Path(cfg.mavlink.signing_key_file).is_file():
+        raise ConfigError(f"{source}: mavlink.signing_key_file {cfg.mavlink.signing_key_file!r} does not exist")
+    return cfg
+
+
+def read_signing_key(path: str) -> bytes:
+    """32-byte key from a file of 64 hex characters. The key itself never reaches a log."""
+    text = Path(path).read_text().strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        raise ConfigError(f"{path}: the signing key must be 64 hex characters") from None
+    if len(key) != 32:
+        raise ConfigError(f"{path}: the signing key must be 32 bytes (64 hex characters), got {len(key)}")
+    return key
