@@ -35,7 +35,7 @@ class Mismatch:
 class PlantConfig:
     dt_s: float = 0.002                     # physics step (500 Hz)
     servo_sigma_s: float = 0.15             # internal first-order size model time constant
-    servo_max_rate_m_s: float = 0.5         # size rate limit of the internal model
+    servo_max_rate_m_s: float = 0.08        # size rate limit: the DS3230 at full speed (sim/servo_board/mechanics.py)
     crash_speed_m_s: float = 2.5            # vertical impact speed counted as a crash
     crash_tilt_rad: float = math.radians(75)
     ground_z_m: float = 0.0

@@ -1,0 +1,1 @@
+"""Servo board link: the serial protocol codec (``protocol``) and the pyserial link (``link``)."""

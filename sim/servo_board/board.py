@@ -1,0 +1,404 @@
+"""Simulated servo boards behind one interface, each serving the protocol on a pseudo-terminal.
+
+* ``SimavrServoBoard`` runs the REAL firmware .elf under simavr (``servo_simavr_host``) and
+  exchanges pulse width and sensor voltage with the Python mechanics in simulated time.
+* ``SharedLibServoBoard`` runs the firmware's portable C core (shared library) in a 400 Hz
+  Python thread. ``ServoCoreSim`` is the same without thread or pty, stepped with ``step(dt)``
+  (for the in-process closed-loop simulator).
+
+``pty_path`` is a symlink in a private temporary directory (or the ``pty_link`` you give) that
+points to the current /dev/pts/N; ``unplug(duration_s)`` removes the pty and re-creates it later
+at the same path, like a USB adapter being pulled out and plugged back in.
+"""
+from __future__ import annotations
+
+import abc
+import logging
+import math
+import os
+import select
+import shutil
+import subprocess
+import tempfile
+import termios
+import threading
+import time
+import tty
+from typing import Literal
+
+from onboard.errors import LinkTimeout, RingRotorError
+from onboard.servo import protocol
+from sim.servo_board import core_lib
+from sim.servo_board.mechanics import MechanicsParams, ServoMechanics
+
+log = logging.getLogger(__name__)
+
+LOOP_DT_S = 1.0 / 400.0
+PULSE_FRAME_TICKS = 4  # the firmware latches a new pulse width every 10 ms servo frame
+BoardKind = Literal["simavr", "shared-lib"]
+
+
+class ServoCoreSim:
+    """Firmware core + mechanics in simulated time: no threads, no pty, no wall clock."""
+
+    def __init__(self, params: MechanicsParams | None = None, initial_size_m: float | None = None):
+        self.mechanics = ServoMechanics(params, initial_size_m)
+        self.core = core_lib.CoreBoard()
+        self._acc_s = 0.0
+        self._ticks = 0
+        self._pulse_us = float(self.core.pulse_us())
+        self._seq = 0
+
+    @property
+    def size_m(self) -> float:
+        return self.mechanics.size_m
+
+    @property
+    def pulse_us(self) -> float:
+        return self._pulse_us
+
+    def adc_count(self) -> int:
+        return max(0, min(1023, round(self.mechanics.sensor_adc())))
+
+    def feed(self, data: bytes) -> None:
+        """Bytes arriving on the board's UART."""
+        self.core.rx(data)
+
+    def read_tx(self) -> bytes:
+        """Bytes the board has transmitted since the last call."""
+        return self.core.take_tx()
+
+    def tick(self) -> None:
+        """One 2.5 ms control period: sample, control, move."""
+        self.core.step(self.adc_count())
+        if self._ticks % PULSE_FRAME_TICKS == 0:
+            self._pulse_us = float(self.core.pulse_us())
+        self._ticks += 1
+        self.mechanics.step(LOOP_DT_S, self._pulse_us)
+
+    def step(self, dt_s: float) -> None:
+        """Advance by dt_s (whole control periods; the remainder is carried over)."""
+        self._acc_s += dt_s
+        while self._acc_s >= LOOP_DT_S - 1e-12:
+            self._acc_s -= LOOP_DT_S
+            self.tick()
+
+    def command_target_size_m(self, size_m: float) -> None:
+        """Send a SET_TARGET frame through the protocol path (the reply lands in read_tx())."""
+        self._seq = (self._seq + 1) & 0xFF
+        self.feed(b"\x00" + protocol.encode_message(protocol.SetTarget(round(size_m * 1e6)), self._seq))
+
+    def state(self) -> protocol.State:
+        return protocol.State.unpack(self.core.state_payload())
+
+    def set_obstruction_min_size_m(self, value: float | None) -> None:
+        self.mechanics.set_obstruction(value)
+
+
+class ServoBoardSim(abc.ABC):
+    """A simulated board on a pty; thread-safe accessors; start()/stop() or a with-block."""
+
+    kind: BoardKind
+
+    def __init__(self, params: MechanicsParams | None = None, *, initial_size_m: float | None = None,
+                 pty_link: str | os.PathLike | None = None):
+        self._mech = ServoMechanics(params, initial_size_m)
+        self._lock = threading.Lock()
+        self._tmpdir = tempfile.mkdtemp(prefix="ringservo-")
+        self.pty_path = str(pty_link) if pty_link else os.path.join(self._tmpdir, "ringservo")
+        self._pty_ready = threading.Event()
+        self._started = False
+
+    # -- the common interface ------------------------------------------------------------
+    def size_m(self) -> float:
+        with self._lock:
+            return self._mech.size_m
+
+    def cord_tension_n(self) -> float:
+        with self._lock:
+            return self._mech.cord_tension_n()
+
+    def set_obstruction_min_size_m(self, value: float | None) -> None:
+        with self._lock:
+            self._mech.set_obstruction(value)
+
+    def start(self, timeout_s: float = 5.0) -> "ServoBoardSim":
+        if self._started:
+            return self
+        self._started = True
+        try:
+            self._start()
+            if not self._pty_ready.wait(timeout_s):
+                raise LinkTimeout(f"{self.kind} servo board: no pty within {timeout_s} s")
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def stop(self) -> None:
+        self._stop()
+        self._remove_link()
+        shutil.rmtree(self._tmpdir, ignore_errors=True)
+
+    def __enter__(self) -> "ServoBoardSim":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    @abc.abstractmethod
+    def unplug(self, duration_s: float) -> None:
+        """Close the pty now; a new one appears at ``pty_path`` after duration_s."""
+
+    @abc.abstractmethod
+    def pulse_us(self) -> float:
+        """Last servo pulse width seen by the mechanics (0: none)."""
+
+    @abc.abstractmethod
+    def _start(self) -> None: ...
+
+    @abc.abstractmethod
+    def _stop(self) -> None: ...
+
+    # -- pty symlink -------------------------------------------------------------------------
+    def _publish_link(self, slave_path: str) -> None:
+        tmp = f"{self.pty_path}.{os.getpid()}.tmp"
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        os.symlink(slave_path, tmp)
+        os.replace(tmp, self.pty_path)
+        log.debug("%s board: %s -> %s", self.kind, self.pty_path, slave_path)
+        self._pty_ready.set()
+
+    def _remove_link(self) -> None:
+        try:
+            if os.path.islink(self.pty_path):
+                os.unlink(self.pty_path)
+        except OSError:
+            pass
+
+
+class SimavrServoBoard(ServoBoardSim):
+    """The real firmware under simavr; mechanics integrated in simulated time."""
+
+    kind: BoardKind = "simavr"
+
+    def __init__(self, params: MechanicsParams | None = None, **kw):
+        super().__init__(params, **kw)
+        self._proc: subprocess.Popen | None = None
+        self._threads: list[threading.Thread] = []
+        self._stdin_lock = threading.Lock()
+        self._pulse_us = 0.0
+        self._last_sim_us: int | None = None
+        self._last_mv = -1
+
+    @staticmethod
+    def available() -> bool:
+        return core_lib.simavr_host_program().exists() and core_lib.firmware_elf().exists()
+
+    def pulse_us(self) -> float:
+        with self._lock:
+            return self._pulse_us
+
+    def _start(self) -> None:
+        host = core_lib.require(core_lib.simavr_host_program())
+        elf = core_lib.require(core_lib.firmware_elf())
+        self._proc = subprocess.Popen([str(host), str(elf)], stdin=subprocess.PIPE,
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=0)
+        self._send(f"A {self._millivolts()}")
+        for target, name in ((self._read_events, "events"), (self._read_stderr, "stderr")):
+            t = threading.Thread(target=target, name=f"simavr-board-{name}", daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def _stop(self) -> None:
+        proc, self._proc = self._proc, None
+        if proc is not None:
+            self._send_to(proc, "Q")
+            try:
+                proc.stdin.close()
+            except OSError:
+                pass
+            try:
+                proc.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=2.0)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        self._threads.clear()
+        if proc is not None:
+            for f in (proc.stdout, proc.stderr):
+                f.close()
+
+    def unplug(self, duration_s: float) -> None:
+        self._remove_link()
+        self._pty_ready.clear()
+        self._send(f"U {max(0, round(duration_s * 1000))}")
+
+    def _send(self, line: str) -> None:
+        if self._proc is not None:
+            self._send_to(self._proc, line)
+
+    def _send_to(self, proc: subprocess.Popen, line: str) -> None:
+        with self._stdin_lock:
+            try:
+                proc.stdin.write(line.encode() + b"\n")
+            except (OSError, ValueError):
+                pass  # the host program is gone; _stop() reaps it
+
+    def _millivolts(self) -> int:
+        """Sensor voltage that simavr (ADC = floor(mV * 1023 / 5000)) turns into the nearest count."""
+        count = max(0, min(1023, round(self._mech.sensor_adc())))
+        return math.floor((count + 0.5) * 5000 / 1023)
+
+    def _read_events(self) -> None:
+        proc = self._proc
+        for raw in proc.stdout:
+            parts = raw.split()
+            if not parts:
+                continue
+            if parts[0] == b"S" and len(parts) == 3:
+                t_us, pulse_ns = int(parts[1]), int(parts[2])
+                with self._lock:
+                    self._pulse_us = pulse_ns * 1e-3
+                    if self._last_sim_us is not None:
+                        self._mech.step((t_us - self._last_sim_us) * 1e-6, self._pulse_us)
+                    self._last_sim_us = t_us
+                    mv = self._millivolts()
+                if mv != self._last_mv:
+                    self._last_mv = mv
+                    self._send_to(proc, f"A {mv}")
+            elif parts[0] == b"P" and len(parts) == 2:
+                self._publish_link(parts[1].decode())
+            elif parts[0] == b"X":
+                self._remove_link()
+
+    def _read_stderr(self) -> None:
+        for raw in self._proc.stderr:
+            log.debug("servo_simavr_host: %s", raw.decode(errors="replace").rstrip())
+
+
+class SharedLibServoBoard(ServoBoardSim):
+    """The firmware's C core (shared library) in a real-time 400 Hz thread, bridged to a pty."""
+
+    kind: BoardKind = "shared-lib"
+
+    def __init__(self, params: MechanicsParams | None = None, *, initial_size_m: float | None = None,
+                 pty_link: str | os.PathLike | None = None):
+        super().__init__(params, initial_size_m=initial_size_m, pty_link=pty_link)
+        self._sim = ServoCoreSim(params, initial_size_m)
+        self._mech = self._sim.mechanics  # one model: the base class's accessors lock around it
+        self._thread: threading.Thread | None = None
+        self._stop_evt = threading.Event()
+        self._fds: tuple[int, int] | None = None
+        self._replug_at: float | None = None
+        self._unplug_request: float | None = None
+        self._tx_pending = b""
+
+    def pulse_us(self) -> float:
+        with self._lock:
+            return self._sim.pulse_us
+
+    def unplug(self, duration_s: float) -> None:
+        self._remove_link()
+        self._pty_ready.clear()
+        with self._lock:
+            self._unplug_request = max(0.0, duration_s)
+
+    def _start(self) -> None:
+        self._open_pty()
+        self._thread = threading.Thread(target=self._run, name="shared-lib-board", daemon=True)
+        self._thread.start()
+
+    def _stop(self) -> None:
+        self._stop_evt.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        self._close_pty()
+        self._sim.core.close()
+
+    def _open_pty(self) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave, termios.TCSANOW)
+        os.set_blocking(master, False)
+        self._fds = (master, slave)  # the slave stays open: no hang-up between clients
+        self._publish_link(os.ttyname(slave))
+
+    def _close_pty(self) -> None:
+        if self._fds is not None:
+            for fd in self._fds:
+                os.close(fd)
+            self._fds = None
+            self._tx_pending = b""
+
+    def _run(self) -> None:
+        next_t = time.monotonic()
+        while not self._stop_evt.is_set():
+            self._service_plug()
+            timeout = max(0.0, next_t - time.monotonic())
+            if self._fds is not None:
+                readable, _, _ = select.select([self._fds[0]], [], [], timeout)
+                if readable:
+                    self._pump_rx()
+            else:
+                self._stop_evt.wait(timeout)
+            now = time.monotonic()
+            if now < next_t:
+                self._pump_tx()
+                continue
+            with self._lock:
+                self._sim.tick()
+            self._pump_tx()
+            next_t += LOOP_DT_S
+            if now - next_t > 0.1:  # overloaded: slip rather than race
+                next_t = now
+
+    def _service_plug(self) -> None:
+        with self._lock:
+            request, self._unplug_request = self._unplug_request, None
+        if request is not None:
+            self._close_pty()
+            self._replug_at = time.monotonic() + request
+        if self._replug_at is not None and time.monotonic() >= self._replug_at:
+            self._replug_at = None
+            self._open_pty()
+
+    def _pump_rx(self) -> None:
+        try:
+            data = os.read(self._fds[0], 4096)
+        except (BlockingIOError, OSError):
+            return
+        with self._lock:
+            self._sim.feed(data)
+
+    def _pump_tx(self) -> None:
+        with self._lock:
+            self._tx_pending += self._sim.read_tx()
+        if self._fds is None:
+            self._tx_pending = b""  # unplugged: the bytes go nowhere
+        elif self._tx_pending:
+            try:
+                n = os.write(self._fds[0], self._tx_pending)
+                self._tx_pending = self._tx_pending[n:]
+            except (BlockingIOError, OSError):
+                if len(self._tx_pending) > 65536:  # nobody reads: drop like a full UART buffer
+                    self._tx_pending = b""
+
+
+def open_board(kind: Literal["auto", "simavr", "shared-lib"] = "auto", **kw) -> ServoBoardSim:
+    """Create (not start) a board; "auto" picks simavr when its build is available."""
+    if kind == "auto":
+        kind = "simavr" if SimavrServoBoard.available() else "shared-lib"
+    if kind == "simavr":
+        return SimavrServoBoard(**kw)
+    if kind == "shared-lib":
+        return SharedLibServoBoard(**kw)
+    raise RingRotorError(f"unknown servo board kind {kind!r} (auto, simavr, shared-lib)")
