@@ -86,3 +86,25 @@ def yaw_enu_to_ned_rad(yaw_enu_rad: float) -> float:
 def yaw_ned_to_enu_rad(yaw_ned_rad: float) -> float:
     """Heading: NED yaw → ENU yaw."""
     return yaw_enu_to_ned_rad(yaw_ned_rad)
+
+
+# --------------------------------------------------------------------------------------------
+# Addition by the MAVLink/sim helper (review: lead). ODOMETRY carries its velocity in the body
+# frame (child_frame_id MAV_FRAME_BODY_FRD, as PX4 sends it); these rotate a vector between a
+# body frame and its world frame with the attitude quaternion of the SAME convention pair
+# (q NED←FRD with FRD/NED vectors, or q ENU←FLU with FLU/ENU vectors). No change of basis.
+def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q)
+    return quat_multiply(quat_multiply(q, np.concatenate([[0.0], np.asarray(v, dtype=float)])),
+                         q * np.array([1.0, -1.0, -1.0, -1.0]))[1:]
+
+
+def body_to_world_vec(q_world_body: np.ndarray, v_body: np.ndarray) -> np.ndarray:
+    """Body vector → world vector: R(q) v (e.g. FRD velocity → NED with PX4's attitude)."""
+    return _rotate(q_world_body, v_body)
+
+
+def world_to_body_vec(q_world_body: np.ndarray, v_world: np.ndarray) -> np.ndarray:
+    """World vector → body vector: R(q)ᵀ v."""
+    return _rotate(np.asarray(q_world_body, dtype=float) * np.array([1.0, -1.0, -1.0, -1.0]), v_world)

@@ -89,7 +89,7 @@ def test_that_nmpc_holds_position_while_morphing_with_morph_aware_parameters(nmp
         plant.set_size_target_m(ref.size_m[0])
         errors.append(np.linalg.norm(plant.x[0:3] - target))
 
-    plant, outputs = fly(nmpc, vehicle, L_SIZE, tuple(target), target, 2.0, provider, shrink)
+    plant, outputs = fly(nmpc, vehicle, L_SIZE, tuple(target), target, 2.5, provider, shrink)  # L->S takes ~1.6 s at the servo speed limit
     assert plant.size_m == pytest.approx(S_SIZE, abs=0.005)
     assert max(errors) < 0.05
     assert all(o.status is ControllerStatus.OK for o in outputs)

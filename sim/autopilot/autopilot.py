@@ -1,0 +1,270 @@
+"""Flight logic of the simulated PX4-like autopilot: arming, modes, offboard rules, failsafes.
+
+No MAVLink here: :mod:`sim.autopilot.server` decodes messages into the calls below and encodes
+the results. Every method takes the sim time ``now_s`` (monotonic seconds since start).
+
+PX4-like rules implemented:
+- OFFBOARD is entered only while setpoints stream (≥ 2 in the last second, the newest younger
+  than ``offboard.loss_timeout_s``); otherwise the mode switch is DENIED.
+- Offboard loss (no setpoint for ``loss_timeout_s``): hold position (AUTO_LOITER), then after
+  ``hold_time_s`` land (AUTO_LAND), then disarm on the ground.
+- Kill (ARM_DISARM p1=0, p2=21196) stops the motors at once, even in flight; a plain disarm
+  in flight is DENIED. Low battery in flight lands. A crash disarms.
+"""
+from __future__ import annotations
+
+import collections
+import enum
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from onboard.mavlink.px4 import FlightMode, LandedState
+from onboard.model import VehicleModel
+from onboard.model.allocation import motor_command_to_thrust
+from sim.autopilot.config import SimVehicleConfig
+from sim.autopilot.control import Cascade, yaw_of
+from sim.autopilot.estimate import Estimate
+
+log = logging.getLogger(__name__)
+
+HOLD_MODES = {FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.MANUAL, FlightMode.STABILIZED,
+              FlightMode.AUTO_LOITER}
+SETTABLE_MODES = HOLD_MODES | {FlightMode.OFFBOARD, FlightMode.AUTO_TAKEOFF, FlightMode.AUTO_LAND}
+
+
+class Result(enum.IntEnum):
+    """Command outcome; the values are MAV_RESULT's."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+
+
+class SetpointKind(enum.Enum):
+    MOTORS = "motors"        # normalised motor commands in [0, 1]
+    RATES = "rates"          # body rates (FLU) + normalised collective thrust
+    ATTITUDE = "attitude"    # attitude (ENU/FLU) + optional body-rate feed-forward + thrust
+
+
+@dataclass(frozen=True)
+class OffboardSetpoint:
+    kind: SetpointKind
+    t_rx_s: float
+    motor_cmd: np.ndarray | None = None      # (4,) in [0, 1]
+    rate_flu_rad_s: np.ndarray | None = None
+    quat_wxyz: np.ndarray | None = None
+    thrust_norm: float = 0.0                 # T / (4 * thrust_max_n), in [0, 1]
+
+
+class Autopilot:
+    """Not thread-safe: the sim loop owns it."""
+
+    def __init__(self, config: SimVehicleConfig, model: VehicleModel, home_enu_m, home_yaw_rad: float = 0.0):
+        self.cfg = config
+        self.model = model
+        self.cascade = Cascade(model, config.autopilot.gains)
+        p = model.at(model.size_max_m)
+        self.thrust_max_n = p.thrust_max_n
+        self._k_t = p.k_t_n_per_rpm2
+        self._top_rpm = model.motor_top_speed_rpm()
+        self.home_enu_m = np.asarray(home_enu_m, dtype=float).copy()
+        self.armed = False
+        self.mode = FlightMode.POSCTL
+        self.landed = True
+        self.has_flown = False
+        self.crashed = False
+        self.setpoint: OffboardSetpoint | None = None
+        self._sp_times: collections.deque[float] = collections.deque(maxlen=8)
+        self._target_enu_m = self.home_enu_m.copy()
+        self._target_yaw_rad = home_yaw_rad
+        self._ground_since_s: float | None = 0.0
+        self._landed_since_s = 0.0
+        self._armed_since_s = 0.0
+        self._failsafe_since_s: float | None = None
+        self._takeoff_goal_z_m = 0.0
+        self.events: list[tuple[int, str]] = []   # (MAV_SEVERITY, text), drained by the server
+        self.kill_count = 0
+
+    # --------------------------------------------------------------- helpers
+    def _event(self, severity: int, text: str) -> None:
+        log.info("autopilot: %s", text)
+        self.events.append((severity, text))
+
+    def _set_mode(self, mode: FlightMode, now_s: float, est: Estimate | None) -> None:
+        if mode != self.mode:
+            self._event(6, f"mode {self.mode.name} -> {mode.name}")
+        self.mode = mode
+        self.cascade.reset()
+        if est is not None:
+            self._target_enu_m = est.pos_enu_m.copy()
+            self._target_yaw_rad = yaw_of(est.quat_wxyz)
+        if mode == FlightMode.AUTO_TAKEOFF and est is not None:
+            self._target_enu_m[2] = est.pos_enu_m[2]
+        self._failsafe_since_s = None   # the failsafe path sets it again after switching
+
+    def setpoint_streaming(self, now_s: float) -> bool:
+        recent = [t for t in self._sp_times if now_s - t <= 1.0]
+        return len(recent) >= 2 and now_s - recent[-1] <= self.cfg.offboard.loss_timeout_s
+
+    @property
+    def landed_state(self) -> LandedState:
+        if self.landed:
+            return LandedState.ON_GROUND
+        if self.mode == FlightMode.AUTO_TAKEOFF:
+            return LandedState.TAKEOFF
+        if self.mode == FlightMode.AUTO_LAND:
+            return LandedState.LANDING
+        return LandedState.IN_AIR
+
+    # --------------------------------------------------------------- inputs
+    def on_setpoint(self, sp: OffboardSetpoint) -> None:
+        self.setpoint = sp
+        self._sp_times.append(sp.t_rx_s)
+
+    def arm(self, now_s: float, est: Estimate | None) -> Result:
+        if self.armed:
+            return Result.ACCEPTED
+        if self.crashed or not self.landed:
+            return Result.DENIED
+        self.armed = True
+        self.has_flown = False
+        self._armed_since_s = now_s
+        if self.mode == FlightMode.AUTO_LAND:
+            self._set_mode(FlightMode.AUTO_LOITER, now_s, est)
+        self.cascade.reset()
+        self._event(6, "armed")
+        return Result.ACCEPTED
+
+    def disarm(self, now_s: float, force: bool) -> Result:
+        if force:
+            self.kill_count += 1
+            self._disarm("kill: motors stopped")
+            return Result.ACCEPTED
+        if self.armed and not self.landed:
+            return Result.DENIED
+        self._disarm("disarmed")
+        return Result.ACCEPTED
+
+    def _disarm(self, why: str) -> None:
+        if self.armed:
+            self._event(4 if "kill" in why else 6, why)
+        self.armed = False
+
+    def request_mode(self, mode: FlightMode, now_s: float, est: Estimate | None) -> Result:
+        if mode not in SETTABLE_MODES:
+            return Result.UNSUPPORTED
+        if mode == FlightMode.OFFBOARD and not self.setpoint_streaming(now_s):
+            self._event(4, "offboard denied: no setpoint stream")
+            return Result.DENIED
+        if mode == FlightMode.AUTO_TAKEOFF:
+            return self.takeoff(None, now_s, est)
+        if mode == self.mode:
+            return Result.ACCEPTED
+        self._set_mode(mode, now_s, est)
+        return Result.ACCEPTED
+
+    def takeoff(self, altitude_up_m: float | None, now_s: float, est: Estimate | None) -> Result:
+        if not self.armed or self.crashed:
+            return Result.DENIED
+        base_z = self.home_enu_m[2] if est is None else float(est.pos_enu_m[2])
+        up = self.cfg.autopilot.takeoff_altitude_m if altitude_up_m is None else altitude_up_m
+        self._set_mode(FlightMode.AUTO_TAKEOFF, now_s, est)
+        self._takeoff_goal_z_m = (base_z if self.landed else self.home_enu_m[2]) + max(up, 0.2)
+        return Result.ACCEPTED
+
+    def land(self, now_s: float, est: Estimate | None) -> Result:
+        if self.crashed:
+            return Result.DENIED
+        self._set_mode(FlightMode.AUTO_LAND, now_s, est)
+        return Result.ACCEPTED
+
+    # ----------------------------------------------------------------- update
+    def update(self, now_s: float, dt_s: float, est: Estimate, on_ground: bool, crashed: bool, size_m: float,
+               battery_depleted: bool) -> np.ndarray:
+        """Advance the logic one physics step; return the four rotor thrust commands (N)."""
+        self._update_land_detector(now_s, on_ground)
+        if crashed and not self.crashed:
+            self.crashed = True
+            self._event(2, "crash detected")
+            self._disarm("disarmed after crash")
+        self._update_failsafes(now_s, est, battery_depleted)
+        if not self.armed:
+            return np.zeros(4)
+        if self.mode == FlightMode.OFFBOARD and self.setpoint is not None:
+            return self._offboard_thrusts(est, size_m, dt_s)
+        if self.landed and self.mode != FlightMode.AUTO_TAKEOFF:
+            self.cascade.reset()
+            return np.full(4, self.cfg.autopilot.idle_thrust_n)
+        pos_ref, vel_ref = self._auto_reference(now_s, dt_s, est)
+        return self.cascade.position(pos_ref, vel_ref, self._target_yaw_rad, est.pos_enu_m, est.vel_enu_m_s,
+                                     est.quat_wxyz, est.rate_flu_rad_s, size_m, dt_s)
+
+    def _update_land_detector(self, now_s: float, on_ground: bool) -> None:
+        if not on_ground:
+            self._ground_since_s = None
+            if self.landed:
+                self.landed = False
+                self.has_flown = self.has_flown or self.armed
+            return
+        if self._ground_since_s is None:
+            self._ground_since_s = now_s
+        if not self.landed and now_s - self._ground_since_s >= self.cfg.autopilot.land_detect_s:
+            self.landed = True
+            self._landed_since_s = now_s
+            self._event(6, "landed")
+
+    def _update_failsafes(self, now_s: float, est: Estimate, battery_depleted: bool) -> None:
+        ap, ob = self.cfg.autopilot, self.cfg.offboard
+        if not self.armed:
+            return
+        if self.mode == FlightMode.OFFBOARD:
+            sp = self.setpoint
+            if sp is None or now_s - sp.t_rx_s > ob.loss_timeout_s:
+                self._event(3, "failsafe: offboard lost, holding position")
+                self._set_mode(FlightMode.AUTO_LOITER, now_s, est)
+                self._failsafe_since_s = now_s
+        if (self._failsafe_since_s is not None and self.mode == FlightMode.AUTO_LOITER
+                and now_s - self._failsafe_since_s >= ob.hold_time_s):
+            self._event(3, "failsafe: hold time over, landing")
+            self._set_mode(FlightMode.AUTO_LAND, now_s, est)
+        if battery_depleted and ap.low_battery_land and not self.landed and self.mode != FlightMode.AUTO_LAND:
+            self._event(2, "failsafe: battery depleted, landing")
+            self._set_mode(FlightMode.AUTO_LAND, now_s, est)
+        if self.landed:
+            if self.has_flown and now_s - max(self._landed_since_s, self._armed_since_s) >= ap.auto_disarm_land_s \
+                    and self.mode != FlightMode.OFFBOARD:
+                self._disarm("auto-disarm after landing")
+            elif not self.has_flown and now_s - self._armed_since_s >= ap.auto_disarm_preflight_s:
+                self._disarm("auto-disarm: armed on the ground without take-off")
+
+    def _auto_reference(self, now_s: float, dt_s: float, est: Estimate) -> tuple[np.ndarray, np.ndarray]:
+        ap = self.cfg.autopilot
+        vel_ref = np.zeros(3)
+        if self.mode == FlightMode.AUTO_TAKEOFF:
+            z = self._target_enu_m[2]
+            if z < self._takeoff_goal_z_m:
+                self._target_enu_m[2] = min(self._takeoff_goal_z_m, z + ap.climb_speed_m_s * dt_s)
+                vel_ref[2] = ap.climb_speed_m_s
+            elif abs(est.pos_enu_m[2] - self._takeoff_goal_z_m) < 0.1:
+                self._event(6, "takeoff complete")
+                self.mode = FlightMode.AUTO_LOITER
+        elif self.mode == FlightMode.AUTO_LAND:
+            floor = self.cfg.sim.initial_pos_enu_m[2] - 1.0
+            self._target_enu_m[2] = max(floor, min(self._target_enu_m[2], est.pos_enu_m[2] + 0.3)
+                                        - ap.land_speed_m_s * dt_s)
+            vel_ref[2] = -ap.land_speed_m_s
+        return self._target_enu_m, vel_ref
+
+    def _offboard_thrusts(self, est: Estimate, size_m: float, dt_s: float) -> np.ndarray:
+        sp = self.setpoint
+        if sp.kind == SetpointKind.MOTORS:
+            return motor_command_to_thrust(sp.motor_cmd, self._k_t, self._top_rpm)
+        thrust_n = float(np.clip(sp.thrust_norm, 0.0, 1.0)) * 4 * self.thrust_max_n
+        if sp.kind == SetpointKind.RATES:
+            return self.cascade.rates(sp.rate_flu_rad_s, est.rate_flu_rad_s, thrust_n, size_m, dt_s)
+        return self.cascade.attitude(sp.quat_wxyz, est.quat_wxyz, est.rate_flu_rad_s, thrust_n, size_m, dt_s,
+                                     sp.rate_flu_rad_s)

@@ -1,0 +1,134 @@
+"""The autopilot's own controllers: position → attitude → body rate → rotor thrusts.
+
+PX4-like cascade used for AUTO modes, POSCTL, the offboard-loss failsafe and to turn offboard
+body-rate setpoints into thrusts. Gains are per unit inertia/mass (the model supplies J and m
+at the current size), so one set serves both sizes. World ENU, body FLU, SI units.
+"""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+
+from onboard.frames import quat_multiply
+from onboard.model import GRAVITY_M_S2, VehicleModel, VehicleParams
+from onboard.model.allocation import wrench_to_thrusts
+from sim.autopilot.config import ControlGains
+
+_E_Z = np.array([0.0, 0.0, 1.0])
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def quat_to_rot(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def rot_to_quat(r: np.ndarray) -> np.ndarray:
+    """Rotation matrix → [w, x, y, z] with w ≥ 0 (Shepperd)."""
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = np.array([0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s])
+    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+        q = np.array([(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s])
+    elif r[1, 1] > r[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+        q = np.array([(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s])
+    else:
+        s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+        q = np.array([(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s])
+    q /= math.sqrt(float(q @ q))
+    return -q if q[0] < 0 else q
+
+
+def yaw_of(q: np.ndarray) -> float:
+    w, x, y, z = q
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    n = math.sqrt(float(v @ v))
+    return v * (limit / n) if n > limit else v
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross is ~20x slower for 3-vectors; this loop runs at 500 Hz."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _clip(v: np.ndarray, limit: float) -> np.ndarray:
+    return np.minimum(np.maximum(v, -limit), limit)
+
+
+class Cascade:
+    """Position/attitude/rate cascade with integrators. Not thread-safe: the sim loop owns it."""
+
+    def __init__(self, model: VehicleModel, gains: ControlGains):
+        self.model = model
+        self.g = gains
+        self._params = lru_cache(maxsize=256)(lambda size_mm: model.at(size_mm / 1000.0))
+        self._inverse = lru_cache(maxsize=256)(lambda size_mm: np.linalg.inv(self._params(size_mm).allocation))
+        self.reset()
+
+    def reset(self) -> None:
+        self.rate_integral = np.zeros(3)
+        self.pos_integral = np.zeros(3)
+
+    def params(self, size_m: float) -> VehicleParams:
+        return self._params(int(round(size_m * 1000.0)))
+
+    # ------------------------------------------------------------------ loops
+    def rates(self, rate_cmd_flu: np.ndarray, rate_flu: np.ndarray, thrust_n: float, size_m: float,
+              dt_s: float) -> np.ndarray:
+        """Body-rate PI (× inertia, + gyroscopic term) and allocation → four thrusts (N)."""
+        size_mm = int(round(size_m * 1000.0))
+        p = self._params(size_mm)
+        err = np.asarray(rate_cmd_flu, dtype=float) - rate_flu
+        self.rate_integral = _clip(self.rate_integral + err * dt_s, 0.3)
+        j = p.inertia_kg_m2
+        torque = j @ (self.g.rate_kp_1_s * err + self.g.rate_ki_1_s2 * self.rate_integral) + _cross(rate_flu, j @ rate_flu)
+        exact = self._inverse(size_mm) @ np.array([thrust_n, torque[0], torque[1], torque[2]])
+        if p.thrust_min_n <= exact.min() and exact.max() <= p.thrust_max_n:
+            return exact   # fast path; wrench_to_thrusts handles saturation with axis priorities
+        return wrench_to_thrusts(p.allocation, thrust_n, torque, p.thrust_min_n, p.thrust_max_n).thrusts_n
+
+    def attitude(self, q_des: np.ndarray, q: np.ndarray, rate_flu: np.ndarray, thrust_n: float, size_m: float,
+                 dt_s: float, rate_ff_flu: np.ndarray | None = None) -> np.ndarray:
+        q_err = quat_multiply(quat_conj(q), q_des)
+        if q_err[0] < 0:
+            q_err = -q_err
+        rate_cmd = 2.0 * self.g.att_kp_1_s * q_err[1:]
+        if rate_ff_flu is not None:
+            rate_cmd = rate_cmd + rate_ff_flu
+        rate_cmd = _clip_norm(rate_cmd, self.g.max_rate_rad_s)
+        return self.rates(rate_cmd, rate_flu, thrust_n, size_m, dt_s)
+
+    def position(self, pos_ref_enu_m: np.ndarray, vel_ref_enu_m_s: np.ndarray, yaw_ref_rad: float,
+                 pos_enu_m: np.ndarray, vel_enu_m_s: np.ndarray, q: np.ndarray, rate_flu: np.ndarray,
+                 size_m: float, dt_s: float) -> np.ndarray:
+        g = self.g
+        mass = self.params(size_m).mass_kg
+        err = _clip_norm(np.asarray(pos_ref_enu_m) - pos_enu_m, g.vel_kd_1_s * g.max_speed_m_s / g.pos_kp_1_s2)
+        self.pos_integral = _clip(self.pos_integral + err * dt_s, 0.5)
+        acc = g.pos_kp_1_s2 * err + g.vel_kd_1_s * (np.asarray(vel_ref_enu_m_s) - vel_enu_m_s) \
+            + g.pos_ki_1_s3 * self.pos_integral
+        acc[:2] = _clip_norm(acc[:2], GRAVITY_M_S2 * math.tan(g.max_tilt_rad))
+        force = mass * (acc + GRAVITY_M_S2 * _E_Z)
+        force[2] = max(force[2], 0.2 * mass * GRAVITY_M_S2)
+        z_b = force / math.sqrt(float(force @ force))
+        x_c = np.array([math.cos(yaw_ref_rad), math.sin(yaw_ref_rad), 0.0])
+        y_b = _cross(z_b, x_c)
+        y_b /= math.sqrt(float(y_b @ y_b))
+        q_des = rot_to_quat(np.column_stack([_cross(y_b, z_b), y_b, z_b]))
+        thrust_n = float(force @ quat_to_rot(q)[:, 2])
+        return self.attitude(q_des, q, rate_flu, max(thrust_n, 0.0), size_m, dt_s)

@@ -1,0 +1,329 @@
+"""MAVLink protocol of the simulated autopilot: commands and ACKs, offboard setpoints, streams.
+
+One :class:`MavlinkServer` serves every endpoint (onboard 14540, ground station 14550). Frame
+conversions go through :mod:`onboard.frames` only: the flight logic works in ENU/FLU, the wire
+carries NED/FRD.
+
+Offboard inputs:
+- SET_ACTUATOR_CONTROL_TARGET (group 0): controls[0:4] are normalised motor commands in [0, 1],
+  thrust t = k_t (c · Ω_top)² (:func:`onboard.model.allocation.motor_command_to_thrust`).
+  Stock PX4 ≥ 1.14 ignores this message; this sim honours it (the "motors" mode).
+- SET_ATTITUDE_TARGET: body rates in FRD (type_mask 128 = ignore attitude) or an attitude, with a
+  normalised collective thrust thrust_norm = T / (4 · thrust_max_n) (thrust_max_n = 6.5 N).
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from onboard.frames import (
+    enu_to_ned_vec, flu_to_frd_vec, frd_to_flu_vec, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu,
+    world_to_body_vec, yaw_enu_to_ned_rad,
+)
+from onboard.mavlink.px4 import (
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED, FlightMode, KILL_MAGIC, param_or,
+)
+from onboard.model.allocation import thrust_to_motor_command
+from sim.autopilot.autopilot import Autopilot, OffboardSetpoint, Result, SetpointKind
+from sim.autopilot.config import STREAMABLE, SimVehicleConfig
+from sim.autopilot.control import yaw_of
+from sim.autopilot.endpoint import UdpEndpoint
+from sim.autopilot.estimate import Estimate
+from sim.battery import Battery
+from sim.plant import PlantState
+
+log = logging.getLogger(__name__)
+
+EARTH_RADIUS_M = 6378137.0
+_SENSORS = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | mavlink2.MAV_SYS_STATUS_SENSOR_GPS | mavlink2.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | mavlink2.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink2.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+            | mavlink2.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink2.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink2.MAV_SYS_STATUS_AHRS
+            | mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY | mavlink2.MAV_SYS_STATUS_PREARM_CHECK)
+_CAPABILITIES = (mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                 | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                 | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+_FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255   # reports itself as "PX4 1.14.0"
+_ATT_IGNORE = 128
+_THRUST_IGNORE = 64
+_COUNTERS = (("sig_forged", "signing_forged_rejected"), ("sig_unsign", "signing_unsigned_rejected"),
+             ("sig_unsok", "signing_unsigned_accepted"))
+
+
+@dataclass
+class Snapshot:
+    """What the streams report, gathered once per physics step."""
+
+    now_s: float
+    est: Estimate
+    est_valid: bool          # False during an injected estimate dropout
+    truth: PlantState
+    battery: Battery
+    tilt_rad: float
+    thrust_cmd_n: np.ndarray   # the autopilot's motor command (what ACTUATOR_OUTPUT_STATUS reports)
+
+
+class _Link:
+    def __init__(self, endpoint: UdpEndpoint, rates_hz: dict[str, float]):
+        self.endpoint = endpoint
+        self.default_rates_hz = dict(rates_hz)
+        self.period_s: dict[str, float] = {}
+        self.next_due_s: dict[str, float] = {}
+        for name, hz in rates_hz.items():
+            self.set_rate(name, hz, 0.0)
+
+    def set_rate(self, name: str, hz: float, now_s: float) -> None:
+        if hz <= 0:
+            self.period_s.pop(name, None)
+            self.next_due_s.pop(name, None)
+        else:
+            self.period_s[name] = 1.0 / hz
+            self.next_due_s[name] = now_s
+
+
+class MavlinkServer:
+    def __init__(self, config: SimVehicleConfig, autopilot: Autopilot, endpoints: dict[str, UdpEndpoint]):
+        self.cfg = config
+        self.ap = autopilot
+        self.sysid = config.mavlink.system_id
+        self.compid = config.mavlink.component_id
+        rates = {"onboard": config.mavlink.onboard_streams, "gcs": config.mavlink.gcs_streams}
+        self.links = {name: _Link(ep, rates.get(name, {})) for name, ep in endpoints.items()}
+        self._enc = mavlink2.MAVLink(None, config.mavlink.system_id, config.mavlink.component_id)
+        self._next_heartbeat_s = 0.0
+        self._k_t = autopilot._k_t
+        self._top_rpm = autopilot._top_rpm
+        self.commands_received = 0
+        self._snap: Snapshot | None = None
+
+    # ------------------------------------------------------------------ loop
+    def step(self, snap: Snapshot) -> None:
+        self._snap = snap
+        now = snap.now_s
+        for link in self.links.values():
+            for msg in link.endpoint.poll(now):
+                try:
+                    self._dispatch(link, msg, snap)
+                except Exception:  # a malformed field must not stop the vehicle
+                    log.exception("error handling %s", msg.get_type())
+        events, self.ap.events = self.ap.events, []
+        for severity, text in events:
+            self._broadcast(self._enc.statustext_encode(severity, text[:50].encode()), now)
+        if now >= self._next_heartbeat_s:
+            self._next_heartbeat_s = now + 1.0
+            self._broadcast(self.heartbeat(), now)
+        for link in self.links.values():
+            for name, due in link.next_due_s.items():
+                if now + 1e-9 >= due:
+                    link.next_due_s[name] = max(due + link.period_s[name], now)
+                    for msg in self.build(name, snap):
+                        link.endpoint.send(msg, now)
+
+    def _broadcast(self, msg, now_s: float) -> None:
+        for link in self.links.values():
+            link.endpoint.send(msg, now_s)
+
+    # -------------------------------------------------------------- incoming
+    def _for_us(self, target_system: int, target_component: int | None = None) -> bool:
+        if target_system not in (0, self.sysid):
+            return False
+        return target_component is None or target_component in (0, self.compid)
+
+    def _dispatch(self, link: _Link, msg, snap: Snapshot) -> None:
+        mtype = msg.get_type()
+        if mtype in ("COMMAND_LONG", "COMMAND_INT"):
+            if not self._for_us(msg.target_system, msg.target_component):
+                return
+            self.commands_received += 1
+            if mtype == "COMMAND_LONG":
+                params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+            else:
+                params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
+            result = self._command(link, msg.command, params, snap)
+            ack = self._enc.command_ack_encode(msg.command, int(result), 0, 0, msg.get_srcSystem(),
+                                               msg.get_srcComponent())
+            link.endpoint.send(ack, snap.now_s)
+        elif mtype == "SET_ACTUATOR_CONTROL_TARGET":
+            if not self._for_us(msg.target_system) or msg.group_mlx != 0:
+                return
+            cmd = np.asarray(msg.controls[:4], dtype=float)
+            if np.all(np.isfinite(cmd)):
+                self.ap.on_setpoint(OffboardSetpoint(SetpointKind.MOTORS, snap.now_s, motor_cmd=np.clip(cmd, 0, 1)))
+        elif mtype == "SET_ATTITUDE_TARGET":
+            if not self._for_us(msg.target_system):
+                return
+            self._attitude_target(msg, snap.now_s)
+
+    def _attitude_target(self, msg, now_s: float) -> None:
+        mask = msg.type_mask
+        rates_frd = np.array([0.0 if mask & (1 << i) else v for i, v in
+                              enumerate((msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate))])
+        thrust = 0.0 if mask & _THRUST_IGNORE else float(msg.thrust)
+        if not (np.all(np.isfinite(rates_frd)) and math.isfinite(thrust)):
+            return
+        rate_flu = frd_to_flu_vec(rates_frd)
+        if mask & _ATT_IGNORE:
+            sp = OffboardSetpoint(SetpointKind.RATES, now_s, rate_flu_rad_s=rate_flu, thrust_norm=thrust)
+        else:
+            try:
+                q = quat_ned_frd_to_enu_flu(np.asarray(msg.q, dtype=float))
+            except ValueError:
+                return
+            sp = OffboardSetpoint(SetpointKind.ATTITUDE, now_s, rate_flu_rad_s=rate_flu, quat_wxyz=q,
+                                  thrust_norm=thrust)
+        self.ap.on_setpoint(sp)
+
+    def _command(self, link: _Link, command: int, p: tuple, snap: Snapshot) -> Result:
+        now, est = snap.now_s, snap.est
+        if command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
+            arm = param_or(p[0], math.nan)
+            if arm == 1.0:
+                return self.ap.arm(now, est)
+            if arm == 0.0:
+                return self.ap.disarm(now, force=param_or(p[1], 0.0) == KILL_MAGIC)
+            return Result.DENIED
+        if command == mavlink2.MAV_CMD_DO_SET_MODE:
+            if not int(param_or(p[0], 0)) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return Result.UNSUPPORTED
+            mode = FlightMode.from_main_sub(int(param_or(p[1], 0)), int(param_or(p[2], 0)))
+            return self.ap.request_mode(mode, now, est)
+        if command == mavlink2.MAV_CMD_NAV_TAKEOFF:
+            amsl = param_or(p[6], math.nan)
+            up = None if math.isnan(amsl) else amsl - self.cfg.sim.origin_alt_m - self.ap.home_enu_m[2]
+            return self.ap.takeoff(up if up is None or up > 0.05 else None, now, est)
+        if command == mavlink2.MAV_CMD_NAV_LAND:
+            return self.ap.land(now, est)
+        if command in (mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                       mavlink2.MAV_CMD_GET_HOME_POSITION):
+            msg_id = {mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                      mavlink2.MAV_CMD_GET_HOME_POSITION: mavlink2.MAVLINK_MSG_ID_HOME_POSITION}.get(
+                command, int(param_or(p[0], -1)))
+            name = _msg_name(msg_id)
+            msgs = self.build(name, snap) if name else []
+            for m in msgs:
+                link.endpoint.send(m, now)
+            return Result.ACCEPTED if msgs else Result.DENIED
+        if command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            name = _msg_name(int(param_or(p[0], -1)))
+            interval_us = param_or(p[1], 0.0)
+            if name is None or name not in STREAMABLE:
+                return Result.UNSUPPORTED
+            if interval_us < 0:
+                link.set_rate(name, 0.0, now)
+            elif interval_us == 0:
+                link.set_rate(name, link.default_rates_hz.get(name, 0.0), now)
+            else:
+                link.set_rate(name, 1e6 / interval_us, now)
+            return Result.ACCEPTED
+        return Result.UNSUPPORTED
+
+    # -------------------------------------------------------------- outgoing
+    def heartbeat(self):
+        ap = self.ap
+        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
+        if ap.crashed:
+            status = mavlink2.MAV_STATE_EMERGENCY
+        elif ap._failsafe_since_s is not None:
+            status = mavlink2.MAV_STATE_CRITICAL
+        else:
+            status = mavlink2.MAV_STATE_ACTIVE if ap.armed else mavlink2.MAV_STATE_STANDBY
+        return self._enc.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, base,
+                                          ap.mode.custom_mode, status)
+
+    def _geodetic(self, pos_enu_m: np.ndarray) -> tuple[int, int, int]:
+        s = self.cfg.sim
+        lat = s.origin_lat_deg + math.degrees(pos_enu_m[1] / EARTH_RADIUS_M)
+        lon = s.origin_lon_deg + math.degrees(pos_enu_m[0] / (EARTH_RADIUS_M * math.cos(math.radians(s.origin_lat_deg))))
+        return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((s.origin_alt_m + pos_enu_m[2]) * 1000))
+
+    def motor_outputs(self, thrust_cmd_n: np.ndarray) -> np.ndarray:
+        """Normalised motor outputs in [0, 1] of commanded thrusts (0 at once after a kill)."""
+        return thrust_to_motor_command(thrust_cmd_n, self._k_t, self._top_rpm)
+
+    def build(self, name: str, snap: Snapshot) -> list:
+        """Messages for one stream (or REQUEST_MESSAGE); [] when there is nothing to send."""
+        enc, est = self._enc, snap.est
+        t_ms, t_us = int(snap.now_s * 1000), int(snap.now_s * 1e6)
+        if name in ("ODOMETRY", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT",
+                    "HIGHRES_IMU") and not snap.est_valid:
+            return []
+        if name == "LOCAL_POSITION_NED":
+            p, v = enu_to_ned_vec(est.pos_enu_m), enu_to_ned_vec(est.vel_enu_m_s)
+            return [enc.local_position_ned_encode(t_ms, *p, *v)]
+        if name == "ATTITUDE_QUATERNION":
+            q, w = quat_enu_flu_to_ned_frd(est.quat_wxyz), flu_to_frd_vec(est.rate_flu_rad_s)
+            return [enc.attitude_quaternion_encode(t_ms, *q, *w)]
+        if name == "ODOMETRY":
+            q = quat_enu_flu_to_ned_frd(est.quat_wxyz)
+            v_frd = world_to_body_vec(q, enu_to_ned_vec(est.vel_enu_m_s))
+            nan21 = [math.nan] * 21
+            return [enc.odometry_encode(int(est.t_s * 1e6), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
+                                        *enu_to_ned_vec(est.pos_enu_m), q, *v_frd, *flu_to_frd_vec(est.rate_flu_rad_s),
+                                        nan21, nan21, 0, mavlink2.MAV_ESTIMATOR_TYPE_MOCAP, 100)]
+        if name == "HIGHRES_IMU":
+            acc, gyro = flu_to_frd_vec(est.specific_force_flu_m_s2), flu_to_frd_vec(est.rate_flu_rad_s)
+            return [enc.highres_imu_encode(t_us, *acc, *gyro, 0.21, 0.0, 0.42, 1013.25, 0.0,
+                                           self.cfg.sim.origin_alt_m + est.pos_enu_m[2], 25.0, 0x1FFF)]
+        if name == "GLOBAL_POSITION_INT":
+            lat, lon, alt = self._geodetic(est.pos_enu_m)
+            v_cm = np.round(enu_to_ned_vec(est.vel_enu_m_s) * 100).astype(int)
+            hdg = int(round(math.degrees(yaw_enu_to_ned_rad(yaw_of(est.quat_wxyz))) % 360 * 100)) % 36000
+            rel = int(round((est.pos_enu_m[2] - self.ap.home_enu_m[2]) * 1000))
+            return [enc.global_position_int_encode(t_ms, lat, lon, alt, rel, *v_cm, hdg)]
+        if name == "HOME_POSITION":
+            lat, lon, alt = self._geodetic(self.ap.home_enu_m)
+            return [enc.home_position_encode(lat, lon, alt, *enu_to_ned_vec(self.ap.home_enu_m), [1.0, 0, 0, 0],
+                                             0.0, 0.0, 0.0, t_us)]
+        if name == "SYS_STATUS":
+            b = snap.battery
+            health = _SENSORS
+            if b.depleted:
+                health &= ~mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY
+            if not snap.est_valid:
+                health &= ~(mavlink2.MAV_SYS_STATUS_AHRS | mavlink2.MAV_SYS_STATUS_SENSOR_GPS)
+            if self.ap.crashed or b.depleted or not snap.est_valid:
+                health &= ~mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+            return [enc.sys_status_encode(_SENSORS, _SENSORS, health, 200, int(b.voltage_v * 1000),
+                                          int(b.current_a * 100), int(round(b.remaining_fraction * 100)),
+                                          0, 0, 0, 0, 0, 0)]
+        if name == "BATTERY_STATUS":
+            b = snap.battery
+            rem = b.remaining_fraction
+            state = (mavlink2.MAV_BATTERY_CHARGE_STATE_CRITICAL if b.depleted else
+                     mavlink2.MAV_BATTERY_CHARGE_STATE_LOW if rem < 0.2 else mavlink2.MAV_BATTERY_CHARGE_STATE_OK)
+            cells = [min(int(b.voltage_v * 1000), 65534)] + [65535] * 9
+            return [enc.battery_status_encode(0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO,
+                                              32767, cells, int(b.current_a * 100), int(b.consumed_mah),
+                                              int(b.energy_j / 100), int(round(rem * 100)), 0, state)]
+        if name == "EXTENDED_SYS_STATE":
+            return [enc.extended_sys_state_encode(mavlink2.MAV_VTOL_STATE_UNDEFINED, int(self.ap.landed_state))]
+        if name == "ACTUATOR_OUTPUT_STATUS":
+            out = [0.0] * 32
+            out[:4] = self.motor_outputs(snap.thrust_cmd_n).tolist()
+            return [enc.actuator_output_status_encode(t_us, 4, out)]
+        if name == "NAMED_VALUE_INT":
+            totals = self.counters()
+            return [enc.named_value_int_encode(t_ms, label.encode(), totals[key]) for label, key in _COUNTERS]
+        if name == "AUTOPILOT_VERSION":
+            return [enc.autopilot_version_encode(_CAPABILITIES, _FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                               0, 0, 0x52494E47524F5452)]
+        return []
+
+    def counters(self) -> dict[str, int]:
+        """Totals over all endpoints of the signing counters and the link statistics."""
+        totals: dict[str, int] = {}
+        for link in self.links.values():
+            for key, value in vars(link.endpoint.stats).items():
+                totals[key] = totals.get(key, 0) + value
+        return totals
+
+
+def _msg_name(msg_id: int) -> str | None:
+    cls = mavlink2.mavlink_map.get(msg_id)
+    return cls.msgname if cls is not None else None

@@ -1,0 +1,273 @@
+"""``ringrotor-sim vehicle``: the real-time simulated vehicle.
+
+Truth plant at ≥ 500 Hz (sleep-until pacing on the monotonic clock, overruns counted), battery,
+the PX4-like autopilot on MAVLink/UDP (onboard 14540, ground station 14550 by default), optional
+simulated servo board on a pty, timed faults. A JSON status file (--status-file) carries the
+bound ports, the pty path and the live state, so tests and the onboard service can find them.
+Stops cleanly on SIGINT/SIGTERM.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from onboard.errors import ConfigError
+from onboard.model import VehicleModel
+from sim.autopilot.autopilot import Autopilot
+from sim.autopilot.config import SimVehicleConfig, load_config, load_faults, parse_target
+from sim.autopilot.endpoint import UdpEndpoint
+from sim.autopilot.estimate import EstimateSource
+from sim.autopilot.faults import FaultSchedule
+from sim.autopilot.server import MavlinkServer, Snapshot
+from sim.battery import Battery, PowerModel
+from sim.plant import Plant, PlantConfig
+
+log = logging.getLogger(__name__)
+
+STATUS_SCHEMA = 1
+
+
+def _yaw_quat(yaw_rad: float) -> np.ndarray:
+    return np.array([math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)])
+
+
+def _tilt_rad(q: np.ndarray) -> float:
+    return 2.0 * math.acos(min(1.0, math.sqrt(q[0] ** 2 + q[3] ** 2)))
+
+
+def open_servo_board(kind: str):
+    """The simulated servo board (sim/servo_board), or None for the plant's internal size model."""
+    if kind == "none":
+        return None
+    try:
+        from sim.servo_board import open_board
+    except ImportError as exc:
+        raise ConfigError(f"servo board {kind!r} is unavailable: {exc}") from None
+    return open_board(kind=kind)
+
+
+class SimVehicle:
+    """Owns every part of the simulated vehicle; single-threaded loop. Use as a context manager."""
+
+    def __init__(self, config: SimVehicleConfig, status_file: str | Path | None = None):
+        self.cfg = config
+        self.status_file = Path(status_file) if status_file else None
+        self.model = VehicleModel.default()
+        self.dt_s = 1.0 / config.sim.physics_rate_hz
+        self.board = None
+        self.endpoints: dict[str, UdpEndpoint] = {}
+        self.steps = 0
+        self.overruns = 0
+        self.max_lateness_s = 0.0
+        self._stop = threading.Event()
+
+    # ------------------------------------------------------------- lifecycle
+    def __enter__(self) -> "SimVehicle":
+        try:
+            self._open()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _open(self) -> None:
+        c = self.cfg
+        self.board = open_servo_board(c.sim.servo_board)
+        size_source = None
+        if self.board is not None:
+            self.board.start()
+            size_source = self.board.size_m
+        self.plant = Plant(self.model, PlantConfig(dt_s=self.dt_s), size_source=size_source,
+                           initial_size_m=c.sim.initial_size_m, initial_pos_enu_m=c.sim.initial_pos_enu_m)
+        x = self.plant.x.copy()
+        x[6:10] = _yaw_quat(c.sim.initial_yaw_enu_rad)
+        self.plant.x = x
+        self.faults = FaultSchedule(c.faults, c.sim.seed)
+        self.estimator = EstimateSource(c.estimate, c.sim.seed)
+        self.battery = Battery(c.battery, PowerModel(c.battery.power, self.model.size_min_m, self.model.size_max_m))
+        self.autopilot = Autopilot(c, self.model, c.sim.initial_pos_enu_m, c.sim.initial_yaw_enu_rad)
+        m = c.mavlink
+        key = c.signing.key()
+        for link_id, (name, port, target) in enumerate((("onboard", m.onboard_bind_port, m.onboard_target),
+                                                        ("gcs", m.gcs_bind_port, m.gcs_target))):
+            try:
+                self.endpoints[name] = UdpEndpoint(name, m.bind_host, port, parse_target(target), m.system_id,
+                                                   m.component_id, self.faults, key, link_id, c.signing.allow_unsigned)
+            except OSError as exc:
+                raise ConfigError(f"mavlink.{name}_bind_port: cannot bind {m.bind_host}:{port}: {exc.strerror}") from None
+        self.server = MavlinkServer(c, self.autopilot, self.endpoints)
+
+    def close(self) -> None:
+        if self.status_file is not None and self.steps:
+            self._write_status(stopped=True)
+        for ep in self.endpoints.values():
+            ep.close()
+        if self.board is not None:
+            try:
+                self.board.stop()
+            finally:
+                self.board = None
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    # ------------------------------------------------------------------ loop
+    def describe(self) -> str:
+        parts = [f"{n} udp {self.cfg.mavlink.bind_host}:{ep.local_port} -> {ep.target[0]}:{ep.target[1]}"
+                 for n, ep in self.endpoints.items()]
+        if self.board is not None:
+            parts.append(f"servo board pty {self.board.pty_path}")
+        return "; ".join(parts)
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Real-time loop until stop() (or a signal) or ``duration_s`` of sim time."""
+        status_every = max(1, int(round(self.cfg.sim.status_period_s / self.dt_s)))
+        if self.status_file is not None:
+            self._write_status()
+        t0 = time.monotonic()
+        while not self._stop.is_set():
+            if duration_s is not None and self.steps * self.dt_s >= duration_s:
+                break
+            self.tick()
+            if self.steps % status_every == 0 and self.status_file is not None:
+                self._write_status()
+            deadline = t0 + self.steps * self.dt_s
+            lateness = time.monotonic() - deadline
+            if lateness > 0:
+                if lateness > self.dt_s:
+                    self.overruns += 1
+                    self.max_lateness_s = max(self.max_lateness_s, lateness)
+                    if lateness > 0.1:  # hopelessly behind (e.g. suspended): re-anchor, don't sprint
+                        t0 += lateness
+            else:
+                time.sleep(-lateness)
+
+    def tick(self) -> None:
+        """One physics step: MAVLink in/out, autopilot, plant, battery."""
+        now = self.steps * self.dt_s
+        truth = self.plant.state()
+        est = self.estimator.push(truth)
+        for f in self.faults.newly_active(now):
+            self.autopilot._event(4, f"fault injected: {f.kind}")
+        snap = Snapshot(now, est, not self.faults.estimate_dropout(now), truth, self.battery,
+                        _tilt_rad(truth.quat_wxyz), self.plant.thrust_cmd_n.copy())
+        self.server.step(snap)
+        self.plant.motor_scale = self.faults.motor_scale(now)
+        thrusts = self.autopilot.update(now, self.dt_s, est, truth.on_ground, truth.crashed, truth.size_m,
+                                        self.battery.depleted)
+        self.plant.set_thrust_command_n(thrusts)
+        truth = self.plant.step()
+        self.battery.step(self.dt_s, self.battery.power.power_w(truth.thrusts_n, truth.size_m,
+                                                                motors_on=self.autopilot.armed))
+        self.steps += 1
+
+    # ---------------------------------------------------------------- status
+    def status(self) -> dict:
+        truth = self.plant.state()
+        ap = self.autopilot
+        b = self.battery
+        return {
+            "schema": STATUS_SCHEMA,
+            "pid": os.getpid(),
+            "t_s": round(self.steps * self.dt_s, 4),
+            "links": {n: {"bind": [self.cfg.mavlink.bind_host, ep.local_port], "target": list(ep.target),
+                          "peer": list(ep.peer) if ep.peer else None} for n, ep in self.endpoints.items()},
+            "servo_pty": getattr(self.board, "pty_path", None),
+            "armed": ap.armed,
+            "mode": ap.mode.name,
+            "landed_state": ap.landed_state.name,
+            "crashed": ap.crashed,
+            "kill_count": ap.kill_count,
+            "on_ground": bool(truth.on_ground),
+            "pos_enu_m": truth.pos_enu_m.round(4).tolist(),
+            "vel_enu_m_s": truth.vel_enu_m_s.round(4).tolist(),
+            "tilt_deg": round(math.degrees(_tilt_rad(truth.quat_wxyz)), 2),
+            "thrusts_n": truth.thrusts_n.round(4).tolist(),
+            "motor_outputs": self.server.motor_outputs(self.plant.thrust_cmd_n).round(4).tolist(),
+            "size_m": round(truth.size_m, 4),
+            "offboard_setpoint": ap.setpoint.kind.value if ap.setpoint else None,
+            "battery": {"voltage_v": round(b.voltage_v, 3), "current_a": round(b.current_a, 2),
+                        "remaining": round(b.remaining_fraction, 4), "consumed_mah": round(b.consumed_mah, 2)},
+            "counters": self.server.counters(),
+            "commands_received": self.server.commands_received,
+            "loop": {"steps": self.steps, "overruns": self.overruns,
+                     "max_lateness_ms": round(self.max_lateness_s * 1000, 3)},
+        }
+
+    def _write_status(self, stopped: bool = False) -> None:
+        data = self.status()
+        data["stopped"] = stopped
+        tmp = self.status_file.with_name(self.status_file.name + ".tmp")
+        tmp.write_text(json.dumps(data))
+        os.replace(tmp, self.status_file)
+
+
+# ---------------------------------------------------------------------- CLI
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help="sim vehicle TOML (default: built-in defaults)")
+    p.add_argument("--status-file", metavar="FILE", help="write ports, pty path and live state here (JSON)")
+    p.add_argument("--faults", metavar="FILE", help="TOML with [[faults]] tables, added to the config's")
+    p.add_argument("--servo-board", choices=["none", "auto", "simavr", "shared-lib"],
+                   help="simulated servo board (default: the config's sim.servo_board)")
+    p.add_argument("--onboard-url", metavar="[udp:]HOST:PORT", help="where onboard MAVLink goes (127.0.0.1:14540)")
+    p.add_argument("--gcs-url", metavar="[udp:]HOST:PORT", help="where ground-station MAVLink goes (127.0.0.1:14550)")
+    p.add_argument("--onboard-port", type=int, help="shortcut: --onboard-url 127.0.0.1:PORT")
+    p.add_argument("--gcs-port", type=int, help="shortcut: --gcs-url 127.0.0.1:PORT")
+    p.add_argument("--onboard-bind-port", type=int, help="local port for the onboard link (0 = ephemeral)")
+    p.add_argument("--gcs-bind-port", type=int, help="local port for the ground-station link (0 = ephemeral)")
+    p.add_argument("--duration-s", type=float, help="stop after this much sim time")
+
+
+def config_with_overrides(args) -> SimVehicleConfig:
+    import msgspec
+
+    cfg = load_config(args.config)
+    m = cfg.mavlink
+    changes = {}
+    if args.onboard_url or args.onboard_port:
+        changes["onboard_target"] = args.onboard_url or f"127.0.0.1:{args.onboard_port}"
+    if args.gcs_url or args.gcs_port:
+        changes["gcs_target"] = args.gcs_url or f"127.0.0.1:{args.gcs_port}"
+    if args.onboard_bind_port is not None:
+        changes["onboard_bind_port"] = args.onboard_bind_port
+    if args.gcs_bind_port is not None:
+        changes["gcs_bind_port"] = args.gcs_bind_port
+    for key, value in changes.items():
+        if key.endswith("target"):
+            try:
+                parse_target(value)
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+    cfg = msgspec.structs.replace(cfg, mavlink=msgspec.structs.replace(m, **changes))
+    if args.servo_board:
+        cfg = msgspec.structs.replace(cfg, sim=msgspec.structs.replace(cfg.sim, servo_board=args.servo_board))
+    if args.faults:
+        cfg = msgspec.structs.replace(cfg, faults=[*cfg.faults, *load_faults(args.faults)])
+    return cfg
+
+
+def run(args) -> int:
+    cfg = config_with_overrides(args)
+    with SimVehicle(cfg, args.status_file) as vehicle:
+        previous = {s: signal.signal(s, lambda *_: vehicle.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            print(f"ringrotor-sim vehicle: {vehicle.describe()}", flush=True)
+            vehicle.run(args.duration_s)
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+        print(f"ringrotor-sim vehicle: stopped after {vehicle.steps * vehicle.dt_s:.1f} s, "
+              f"{vehicle.overruns} overruns", flush=True)
+    return 0

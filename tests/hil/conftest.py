@@ -1,0 +1,215 @@
+"""Fixtures for hardware-in-the-loop tests: real processes, real UDP sockets, torn down always.
+
+- :func:`free_udp_port` / :func:`free_tcp_port`: a port free on 127.0.0.1 right now.
+- ``processes``: factory fixture starting commands in their own process group; every group is
+  SIGTERMed, then SIGKILLed if needed, in teardown. Output goes to a log file shown on failure.
+- ``sim_vehicle``: factory fixture starting ``ringrotor-sim vehicle`` with a config built from
+  a dict, free ports and a status file; returns a :class:`SimVehicleHandle`.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(predicate, timeout_s: float, what: str = "condition", period_s: float = 0.02):
+    """Poll ``predicate()`` until it returns a truthy value; fail the test after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    last = None
+    while time.monotonic() < deadline:
+        last = predicate()
+        if last:
+            return last
+        time.sleep(period_s)
+    pytest.fail(f"timed out after {timeout_s:.1f} s waiting for {what} (last: {last!r})")
+
+
+def to_toml(data: dict, prefix: str = "") -> str:
+    """Minimal TOML writer for test configs: scalars, lists, tables and arrays of tables."""
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        raise TypeError(f"cannot write {v!r} as TOML")
+
+    lines, tables = [], []
+    for k, v in data.items():
+        if isinstance(v, dict):
+            tables.append((k, v))
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            tables.extend((k, x, True) for x in v)
+        else:
+            lines.append(f"{k} = {value(v)}")
+    out = "\n".join(lines) + "\n"
+    for entry in tables:
+        name = f"{prefix}{entry[0]}"
+        header = f"[[{name}]]" if len(entry) == 3 else f"[{name}]"
+        out += f"\n{header}\n" + to_toml(entry[1], name + ".")
+    return out
+
+
+class ManagedProcess:
+    """A child in its own session/process group; :meth:`stop` leaves nothing behind."""
+
+    def __init__(self, argv: list[str], log_path: Path, env: dict | None = None):
+        self.argv = argv
+        self.log_path = log_path
+        self._log = open(log_path, "wb")
+        self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO_ROOT,
+                                     env={**os.environ, **(env or {})}, start_new_session=True)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def output(self) -> str:
+        if not self._log.closed:
+            self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def stop(self, timeout_s: float = 5.0) -> int | None:
+        """SIGTERM the group, wait, then SIGKILL the group. Returns the exit code."""
+        try:
+            if self.alive():
+                os.killpg(self.proc.pid, signal.SIGTERM)
+                try:
+                    self.proc.wait(timeout_s)
+                except subprocess.TimeoutExpired:
+                    pass
+            try:
+                os.killpg(self.proc.pid, signal.SIGKILL)  # stragglers in the group, if any
+            except ProcessLookupError:
+                pass
+            self.proc.wait(timeout_s)
+        finally:
+            self._log.close()
+        return self.proc.returncode
+
+
+@pytest.fixture
+def free_port():
+    """Factory fixture: ``free_port()`` → a UDP port free on 127.0.0.1."""
+    return free_udp_port
+
+
+@pytest.fixture
+def processes(tmp_path, request):
+    """Factory: ``processes("name", argv)`` → a running :class:`ManagedProcess`."""
+    started: list[ManagedProcess] = []
+
+    def start(name: str, argv: list[str], env: dict | None = None) -> ManagedProcess:
+        p = ManagedProcess(argv, tmp_path / f"{name}.log", env)
+        started.append(p)
+        return p
+
+    try:
+        yield start
+    finally:
+        failed = getattr(request.node, "rep_call", None) is not None and request.node.rep_call.failed
+        for p in reversed(started):
+            p.stop()
+            if failed:
+                sys.stderr.write(f"\n----- {p.log_path.name} -----\n{p.output()[-4000:]}\n")
+
+
+@pytest.hookimpl(hookwrapper=True, tryfirst=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    rep = outcome.get_result()
+    setattr(item, "rep_" + rep.when, rep)
+
+
+class SimVehicleHandle:
+    """A running ``ringrotor-sim vehicle``: ports, status file, process."""
+
+    def __init__(self, process: ManagedProcess, status_path: Path, onboard_port: int, gcs_port: int,
+                 config: dict):
+        self.process = process
+        self.status_path = status_path
+        self.onboard_port = onboard_port      # where the sim sends onboard traffic (the test listens)
+        self.gcs_port = gcs_port              # where the sim sends ground-station traffic
+        self.config = config
+
+    def status(self) -> dict:
+        for _ in range(5):
+            try:
+                return json.loads(self.status_path.read_text())
+            except (FileNotFoundError, json.JSONDecodeError):
+                time.sleep(0.01)
+        raise AssertionError(f"no readable status file {self.status_path}")
+
+    def wait_status(self, predicate, timeout_s: float, what: str = "status condition") -> dict:
+        def check():
+            st = self.status()
+            return st if predicate(st) else None
+        return wait_until(check, timeout_s, what, period_s=0.05)
+
+    def bind_port(self, link: str) -> int:
+        """The sim's own UDP port of ``link`` ("onboard" or "gcs")."""
+        return self.status()["links"][link]["bind"][1]
+
+    @property
+    def onboard_url(self) -> str:
+        return f"udpin:127.0.0.1:{self.onboard_port}"
+
+    @property
+    def gcs_url_mavsdk(self) -> str:
+        return f"udpin://127.0.0.1:{self.gcs_port}"
+
+
+@pytest.fixture
+def sim_vehicle(processes, tmp_path):
+    """Factory: ``sim_vehicle({"sim": {...}})`` → a started, ready :class:`SimVehicleHandle`."""
+    count = 0
+
+    def start(config: dict | None = None, extra_args: tuple[str, ...] = (), ready_timeout_s: float = 15.0):
+        nonlocal count
+        count += 1
+        cfg = {"schema_version": 1, **(config or {})}
+        cfg_path = tmp_path / f"sim_vehicle_{count}.toml"
+        cfg_path.write_text(to_toml(cfg))
+        status_path = tmp_path / f"sim_status_{count}.json"
+        onboard_port, gcs_port = free_udp_port(), free_udp_port()
+        argv = [sys.executable, "-m", "sim.cli", "vehicle", "--config", str(cfg_path), "--status-file",
+                str(status_path), "--onboard-port", str(onboard_port), "--gcs-port", str(gcs_port), *extra_args]
+        proc = processes(f"sim_vehicle_{count}", argv)
+        handle = SimVehicleHandle(proc, status_path, onboard_port, gcs_port, cfg)
+
+        def ready():
+            if not proc.alive():
+                pytest.fail(f"sim vehicle exited early:\n{proc.output()[-3000:]}")
+            return status_path.exists()
+        wait_until(ready, ready_timeout_s, "the sim vehicle's status file")
+        return handle
+
+    return start
