@@ -63,7 +63,7 @@ class SimCfg(_S):
     initial_pos_enu_m: Vec3 = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
     initial_yaw_enu_rad: float = 0.0
     initial_size_m: float = 0.414
-    servo_board: Literal["none", "auto", "simavr", "shared-lib"] = "none"
+    servo_board: Literal["none", "auto", "simavr", "shared-lib"] = "auto"  # auto: simavr where installed
     status_period_s: Pos = 0.2
     seed: int = 1
     # Geodetic origin of the local frame (PX4 SITL's default home), for GLOBAL_POSITION_INT/HOME.

@@ -1,7 +1,6 @@
-"""PID (Lee 2010) and body-rate LQR (Faessler 2017) in closed loop against the truth dynamics.
+"""PID (Lee 2010) and body-rate LQR (Faessler 2017): gains, commands, state and cost.
 
-Plant: onboard.model.dynamics RK4, 5 substeps of 2 ms per 10 ms control period (thrusts held),
-parameters from the model at the current planned size (optionally perturbed: model mismatch).
+Closed-loop flights on the truth plant are in test_baselines_plant.py.
 """
 from __future__ import annotations
 
@@ -12,18 +11,17 @@ import pytest
 import scipy.linalg
 
 from onboard.control.base import ControllerStatus
-from onboard.control.baselines import (
-    BodyRateLqrController,
-    LeeAttitudeGains,
-    LeePidController,
-    body_rate_lqr_gain,
-)
+from onboard.control.baselines import BodyRateLqrController, LeePidController, PositionGains, body_rate_lqr_gain
+from onboard.control.baselines.common import StageRow
 from onboard.control.trajectories import SIZE_L_M, SIZE_S_M, ConstantSize, Figure8, Hold, PeriodicMorph, ReferenceBuilder
-from onboard.model import GRAVITY_M_S2, VehicleModel, layout
-from onboard.model.dynamics import rk4_step_function
+from onboard.errors import ConfigError
+from onboard.model import GRAVITY_M_S2, VehicleModel
+from sim.plant import Plant
 
 DT_S = 0.01
+LAG_S = 0.03
 CONTROLLERS = {"pid": LeePidController, "lqr": BodyRateLqrController}
+HOVER = np.array([0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0], dtype=float)
 
 
 @pytest.fixture(scope="module")
@@ -31,108 +29,128 @@ def model():
     return VehicleModel.default()
 
 
-def fly(controller, model, trajectory, sizes, duration_s, x0=None, plant=lambda p: p):
-    """Closed loop; returns (times, position errors, max thrust seen)."""
-    step = rk4_step_function(DT_S, 5)
-    rb = ReferenceBuilder(model, trajectory, sizes)
-    w, _ = rb.build(0.0)
-    x = (np.concatenate([w.pos_enu_m[0], w.vel_enu_m_s[0], w.quat_wxyz[0], w.rate_flu_rad_s[0]])
-         if x0 is None else np.asarray(x0, dtype=float))
-    n = int(round(duration_s / DT_S))
-    err = np.empty(n)
-    t_max = 0.0
-    for k in range(n):
-        w, p = rb.build(k * DT_S)
-        out = controller.step(k * DT_S, x, w, p)
-        assert out.status is ControllerStatus.OK
-        assert np.all(out.thrusts_n >= 0.0) and np.all(out.thrusts_n <= 6.5)
-        err[k] = np.linalg.norm(x[:3] - w.pos_enu_m[0])
-        t_max = max(t_max, out.thrusts_n.max())
-        x = np.asarray(step(x, out.thrusts_n, plant(p[0]))).ravel()
-    return np.arange(n) * DT_S, err, t_max
+def hover_window(model, size_m=SIZE_S_M):
+    return ReferenceBuilder(model, Hold([0, 0, 1], 5.0), ConstantSize(size_m)).build(0.0)
 
 
-def inertia_mismatch(p):
-    """Truth inertia 10 % above the controller's model."""
-    q = p.copy()
-    q[layout.SL_INERTIA] *= 1.10
-    return q
+def lagged_axis(lam, dt_s=DT_S, lag_s=LAG_S):
+    """ZOH of one principal axis, state (angle, rate, delivered torque), by the matrix exponential."""
+    a_c = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0 / lam], [0.0, 0.0, -1.0 / lag_s]])
+    m = scipy.linalg.expm(np.block([[a_c, np.array([[0.0], [0.0], [1.0 / lag_s]])], [np.zeros((1, 4))]]) * dt_s)
+    return m[:3, :3], m[:3, 3:]
 
 
-@pytest.mark.parametrize("name", CONTROLLERS)
-@pytest.mark.parametrize("size", [SIZE_S_M, SIZE_L_M])
-def test_that_the_baseline_recovers_from_a_half_metre_offset(model, name, size):
-    hover = Hold([0.0, 0.0, 1.5], 10.0)
-    x0 = [0.5, 0.0, 1.5, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0]
-    t, err, _ = fly(CONTROLLERS[name](model), model, hover, ConstantSize(size), 6.0, x0=x0)
-    # measured: PID 2 mm at 4 s (both sizes), LQR 6 mm
-    assert err[t >= 4.0].max() < 0.05
-    assert err[-100:].max() < 0.02     # and stays there
-
-
-@pytest.mark.parametrize("name", CONTROLLERS)
-def test_that_the_baseline_holds_hover_with_model_mismatch(model, name):
-    t, err, _ = fly(CONTROLLERS[name](model), model, Hold([0, 0, 1], 5.0), ConstantSize(SIZE_S_M), 5.0,
-                    plant=inertia_mismatch)
-    assert err.max() < 0.01
-
-
-# Measured over the whole 8-figure (v_max = 1.5 m/s, 4 m x 2 m, morphing L<->S every 4 s):
-#   exact model:    PID mean 0.15 mm / max 0.54 mm,  LQR mean 0.04 mm / max 0.08 mm
-#   inertia +10 %:  PID mean 0.46 mm / max 1.54 mm,  LQR mean 0.07 mm / max 0.16 mm (tested here)
-# The bounds leave a ~3x margin. (No sensor noise, delay or motor lag: far below Table III.)
-@pytest.mark.parametrize("name, mean_m, max_m", [("pid", 0.0015, 0.005), ("lqr", 0.00025, 0.0006)])
-def test_that_the_baseline_tracks_the_figure8_while_morphing(model, name, mean_m, max_m):
-    f8 = Figure8(v_max_m_s=1.5)
-    _, err, _ = fly(CONTROLLERS[name](model), model, f8, PeriodicMorph(period_s=4.0), f8.duration_s,
-                    plant=inertia_mismatch)
-    assert err.mean() < mean_m and err.max() < max_m
-
-
-def test_that_table_ii_gains_read_literally_do_not_hold_the_l_size(model):
-    """Documents the interpretation in lee_pid.py: the printed K_R, K_ω unscaled are unstable at L."""
-    pid = LeePidController(model, attitude_gains=LeeAttitudeGains.table_ii_literal())
-    x0 = [0.5, 0.0, 1.5, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0]
-    t, err, _ = fly(pid, model, Hold([0, 0, 1.5], 20.0), ConstantSize(SIZE_L_M), 12.0, x0=x0)
-    assert err[t > 6.0].max() > 0.5
+def min_damping(a_cl, dt_s=DT_S):
+    s = np.log(np.linalg.eigvals(a_cl).astype(complex)) / dt_s
+    return float(np.min(-s.real / np.abs(s)))
 
 
 @pytest.mark.parametrize("size", [SIZE_S_M, SIZE_L_M])
-def test_that_the_lqr_gain_solves_the_discrete_riccati_equation(model, size):
+def test_that_the_lag_free_lqr_gain_solves_the_discrete_riccati_equation(model, size):
     j = model.at(size).inertia_kg_m2
     k = body_rate_lqr_gain(j, DT_S)
-    np.testing.assert_allclose(k, body_rate_lqr_gain(j, DT_S, method="scipy"), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(k.rate, body_rate_lqr_gain(j, DT_S, method="scipy").rate, rtol=1e-8, atol=1e-10)
     b = DT_S * np.linalg.inv(j)
     p = scipy.linalg.solve_discrete_are(np.eye(3), b, 10 * np.eye(3), np.eye(3))
-    np.testing.assert_allclose(k, np.linalg.solve(np.eye(3) + b.T @ p @ b, b.T @ p), rtol=1e-8, atol=1e-10)
-    assert np.all(np.abs(np.linalg.eigvals(np.eye(3) - b @ k)) < 1.0)
+    np.testing.assert_allclose(k.rate, np.linalg.solve(np.eye(3) + b.T @ p @ b, b.T @ p), rtol=1e-8, atol=1e-10)
+    assert np.all(k.torque == 0.0)
+
+
+@pytest.mark.parametrize("size", [SIZE_S_M, 0.35, SIZE_L_M])
+def test_that_the_lag_aware_closed_form_matches_the_riccati_solution(model, size):
+    """Closed form (Chang-Letov + Ackermann per principal axis) against scipy's 6-state DARE and
+    against a per-axis DARE built from the matrix exponential."""
+    j = model.at(size).inertia_kg_m2
+    k = body_rate_lqr_gain(j, DT_S, motor_lag_s=LAG_S)
+    ref = body_rate_lqr_gain(j, DT_S, motor_lag_s=LAG_S, method="scipy")
+    np.testing.assert_allclose(k.rate, ref.rate, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(k.torque, ref.torque, rtol=1e-9, atol=1e-11)
+    lam, u = np.linalg.eigh(j)
+    for i, lam_i in enumerate(lam):
+        a, b = lagged_axis(lam_i)
+        a, b = a[1:, 1:], b[1:]                                  # (rate error, delivered torque)
+        p = scipy.linalg.solve_discrete_are(a, b, np.diag([10.0, 0.0]), np.eye(1))
+        k_axis = np.linalg.solve(1.0 + b.T @ p @ b, b.T @ p @ a)[0]
+        np.testing.assert_allclose([u[:, i] @ k.rate @ u[:, i], u[:, i] @ k.torque @ u[:, i]], k_axis, rtol=1e-8)
+
+
+@pytest.mark.parametrize("size", [SIZE_S_M, SIZE_L_M])
+def test_that_the_lag_aware_design_damps_the_attitude_loop_that_the_lag_free_one_leaves_ringing(model, size):
+    """Linearised per principal axis (angle, rate, delivered torque) with the 30 ms motor lag and the
+    tilt gain k_rp = 12 /s. Measured: lag-aware zeta >= 0.68, lag-free 0.06 (S) / 0.12 (L)."""
+    lqr = BodyRateLqrController(model)
+    k_rp = lqr.gains.k_rp_1_s
+    lam = np.linalg.eigvalsh(model.at(size).inertia_kg_m2)[:2]      # roll and pitch
+    for lam_i in lam:
+        a, b = lagged_axis(lam_i)
+        aware = body_rate_lqr_gain(np.eye(3) * lam_i, DT_S, motor_lag_s=LAG_S)
+        k_e, k_d = aware.rate[0, 0], aware.torque[0, 0]
+        assert min_damping(a - b @ np.array([[k_rp * k_e, k_e, k_d]])) > 0.6
+        k_free = body_rate_lqr_gain(np.eye(3) * lam_i, DT_S).rate[0, 0]
+        assert min_damping(a - b @ np.array([[k_rp * k_free, k_free, 0.0]])) < 0.2
+
+
+def test_that_the_lag_aware_gain_is_cheap_enough_to_recompute_every_step(model):
+    j = model.at(0.3).inertia_kg_m2
+    times = []
+    for _ in range(300):
+        t0 = time.perf_counter()
+        body_rate_lqr_gain(j, DT_S, motor_lag_s=LAG_S)
+        times.append(time.perf_counter() - t0)
+    assert np.median(times) < 0.2e-3       # measured ~40 us (scipy: ~0.6 ms)
 
 
 def test_that_the_lqr_gain_follows_the_current_inertia_and_is_cached(model):
     lqr = BodyRateLqrController(model)
-    rb = ReferenceBuilder(model, Hold([0, 0, 1], 5.0), ConstantSize(SIZE_L_M))
-    w, p = rb.build(0.0)
-    x = np.array([0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0], dtype=float)
-    k_l = lqr.step(0.0, x, w, p).info["lqr_gain"]
-    lqr.step(0.01, x, w, p)
+    w, p = hover_window(model, SIZE_L_M)
+    out_l = lqr.step(0.0, HOVER, w, p)
+    lqr.step(0.01, HOVER, w, p)
     assert len(lqr._cache) == 1
     p_s = model.stage_vectors(np.full(p.shape[0], SIZE_S_M))
-    k_s = lqr.step(0.02, x, w, p_s).info["lqr_gain"]
+    out_s = lqr.step(0.02, HOVER, w, p_s)
     assert len(lqr._cache) == 2
-    assert k_s[0, 0] < k_l[0, 0]           # smaller inertia → smaller torque per rad/s
+    assert out_s.info["lqr_gain"][0, 0] < out_l.info["lqr_gain"][0, 0]     # less torque per rad/s at S
+    assert out_s.info["lqr_torque_gain"][0, 0] > out_l.info["lqr_torque_gain"][0, 0]
+
+
+def test_that_the_lqr_torque_estimate_matches_the_plant_motors(model):
+    """The first-order motor model inside the LQR predicts the torque the truth plant's lagged
+    rotors deliver while the vehicle is tilted and turning: its error is only the initial guess
+    (the feed-forward), and that decays exactly like the 30 ms lag, exp(-dt/tau) per step."""
+    lqr = BodyRateLqrController(model)
+    w, p = hover_window(model)
+    plant = Plant(model, initial_size_m=SIZE_S_M, initial_pos_enu_m=(0.0, 0.0, 1.0))
+    x0 = HOVER.copy()
+    x0[6:10] = [np.cos(0.1), np.sin(0.1), 0.0, 0.0]
+    x0[10:13] = [0.5, -0.3, 0.2]
+    plant.reset_state(x0)
+    plant.thrusts_n = w.thrusts_n[0].copy()
+    h = StageRow.from_params(plant.truth_params(), model.spin_ccw).allocation
+    errors, moved = [], []
+    for k in range(30):
+        out = lqr.step(k * DT_S, plant.x.copy(), w, p)
+        truth = (h @ plant.thrusts_n)[1:]
+        if k > 0:                                # step 0 starts the estimate at the feed-forward
+            errors.append(out.info["torque_delivered_flu_nm"] - truth)
+            moved.append(np.abs(truth).max())
+        plant.set_thrust_command_n(out.thrusts_n)
+        for _ in range(5):
+            plant.step()
+    assert max(moved) > 0.05                      # the rotors really were turning the vehicle
+    errors = np.array(errors)
+    assert np.abs(errors[0]).max() > 1e-4
+    np.testing.assert_allclose(errors[1:], errors[:-1] * np.exp(-DT_S / LAG_S), rtol=1e-6, atol=1e-12)
 
 
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_that_the_baseline_fills_rate_and_thrust_commands_at_hover(model, name):
     vp = model.at(0.35)
-    rb = ReferenceBuilder(model, Hold([0, 0, 1], 5.0), ConstantSize(0.35))
-    w, p = rb.build(0.0)
-    x = np.array([0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0], dtype=float)
-    out = CONTROLLERS[name](model).step(0.0, x, w, p)
+    w, p = hover_window(model, 0.35)
+    out = CONTROLLERS[name](model).step(0.0, HOVER, w, p)
     assert out.collective_thrust_n == pytest.approx(vp.mass_kg * GRAVITY_M_S2)
     np.testing.assert_allclose(out.rate_cmd_flu_rad_s, 0.0, atol=1e-12)
     np.testing.assert_allclose(out.thrusts_n, w.thrusts_n[0], atol=1e-9)
-    tilted = x.copy()
+    tilted = HOVER.copy()
     tilted[6:10] = [np.cos(0.1), np.sin(0.1), 0.0, 0.0]       # rolled 0.2 rad left
     out = CONTROLLERS[name](model).step(0.0, tilted, w, p)
     assert out.rate_cmd_flu_rad_s[0] < -0.1 and out.info["torque_flu_nm"][0] < 0.0
@@ -140,8 +158,7 @@ def test_that_the_baseline_fills_rate_and_thrust_commands_at_hover(model, name):
 
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_that_a_far_setpoint_saturates_within_the_motor_limits(model, name):
-    rb = ReferenceBuilder(model, Hold([0, 0, 1], 5.0), ConstantSize(SIZE_S_M))
-    w, p = rb.build(0.0)
+    w, p = hover_window(model)
     x = np.array([-20, 5, -10, 0, 0, 0, np.cos(0.5), 0.0, np.sin(0.5), 0, 3.0, -2.0, 1.0])
     out = CONTROLLERS[name](model).step(0.0, x, w, p)
     assert out.info["saturated"] and np.all(out.thrusts_n >= 0.0) and np.all(out.thrusts_n <= 6.5)
@@ -149,10 +166,37 @@ def test_that_a_far_setpoint_saturates_within_the_motor_limits(model, name):
 
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_that_a_non_finite_state_fails_safe(model, name):
-    rb = ReferenceBuilder(model, Hold([0, 0, 1], 5.0), ConstantSize(SIZE_S_M))
-    w, p = rb.build(0.0)
-    x = np.full(13, np.nan)
-    assert CONTROLLERS[name](model).step(0.0, x, w, p).status is ControllerStatus.FAILED
+    w, p = hover_window(model)
+    assert CONTROLLERS[name](model).step(0.0, np.full(13, np.nan), w, p).status is ControllerStatus.FAILED
+
+
+def test_that_integral_action_is_off_by_default_and_validated():
+    assert PositionGains().k_i_1_s3 == 0.0                       # Table II has no K_i
+    assert 0.0 < PositionGains.fallback().k_i_1_s3 < 2.0 * 2.2
+    with pytest.raises(ConfigError, match="k_i_1_s3"):
+        PositionGains(k_i_1_s3=4.5)                              # >= K_p K_v: unstable
+    with pytest.raises(ConfigError, match="k_i_1_s3"):
+        PositionGains(k_i_1_s3=-0.1)
+    with pytest.raises(ConfigError, match="integral_limit_m_s2"):
+        PositionGains(integral_limit_m_s2=0.0)
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_that_the_position_integral_is_clamped_and_cleared_by_reset(model, name):
+    gains = PositionGains(k_i_1_s3=0.8, integral_limit_m_s2=0.5)
+    ctrl = CONTROLLERS[name](model, position_gains=gains)
+    w, p = hover_window(model)
+    low = HOVER.copy()
+    low[2] = 0.9                                                 # 10 cm below the setpoint
+    assert "integral_m_s2" not in CONTROLLERS[name](model).step(0.0, low, w, p).info
+    thrusts = [ctrl.step(k * DT_S, low, w, p).thrusts_n.sum() for k in range(4)]
+    assert thrusts[-1] > thrusts[1]                              # the integral adds thrust
+    np.testing.assert_allclose(ctrl.integral_m_s2, [0.0, 0.0, -0.8 * 0.1 * 3 * DT_S], rtol=1e-9)
+    for k in range(4, 1000):
+        out = ctrl.step(k * DT_S, low, w, p)
+    np.testing.assert_allclose(out.info["integral_m_s2"], [0.0, 0.0, -0.5])
+    ctrl.reset()
+    assert np.all(ctrl.integral_m_s2 == 0.0)
 
 
 @pytest.mark.parametrize("name", CONTROLLERS)
@@ -164,7 +208,7 @@ def test_that_a_baseline_step_is_much_faster_than_a_millisecond(model, name):
     for k in range(300):
         w, p = rb.build(2.0 + 0.01 * k)
         t0 = time.perf_counter()
-        ctrl.step(0.0, x, w, p)
+        ctrl.step(0.01 * k, x, w, p)
         times.append(time.perf_counter() - t0)
-    # measured ~0.11 ms (PID) and ~0.12 ms (LQR, gain recomputed every step while morphing)
+    # measured ~0.11 ms (PID) and ~0.21 ms (LQR, gain recomputed every step while morphing; 0.15 cached)
     assert np.median(times) < 0.5e-3

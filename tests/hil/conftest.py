@@ -202,6 +202,8 @@ def sim_vehicle(processes, tmp_path):
         onboard_port, gcs_port = free_udp_port(), free_udp_port()
         argv = [sys.executable, "-m", "sim.cli", "vehicle", "--config", str(cfg_path), "--status-file",
                 str(status_path), "--onboard-port", str(onboard_port), "--gcs-port", str(gcs_port), *extra_args]
+        if "servo_board" not in cfg.get("sim", {}) and "--servo-board" not in extra_args:
+            argv += ["--servo-board", "none"]  # MAVLink-only tests need no board (the default is auto)
         proc = processes(f"sim_vehicle_{count}", argv)
         handle = SimVehicleHandle(proc, status_path, onboard_port, gcs_port, cfg)
 

@@ -81,7 +81,7 @@ class LeePidController(CascadeController):
         super().__init__(model, position_gains)
         self.attitude_gains = attitude_gains or LeeAttitudeGains()
 
-    def attitude(self, omega: np.ndarray, outer: OuterLoopResult, row: StageRow):
+    def attitude(self, t_s: float, omega: np.ndarray, outer: OuterLoopResult, row: StageRow):
         g = self.attitude_gains
         r, r_d = outer.rot, outer.rot_des
         r_rel = r.T @ r_d

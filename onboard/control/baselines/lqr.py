@@ -1,25 +1,35 @@
 """Body-rate LQR after Faessler, Falanga & Scaramuzza 2017, under the shared position loop and the
 tilt-prioritised attitude controller (Brescianini & D'Andrea, as used by Faessler's group).
 
-Rate loop (the LQR), designed on the CURRENT inertia J (stage_params row 0):
-- state e = Ω − Ω_cmd (3), input u = τ − Ω × JΩ + τ_ext − J Ω̇_ff (3), model ė = J⁻¹ u, i.e. A = 0,
-  B = J⁻¹; Q = 10 I, R = I (Table II).
-- Discretised at the control period (100 Hz, zero-order hold): e⁺ = e + Γ u, Γ = dt J⁻¹, and the
-  gain K of the discrete Riccati equation (DARE). The continuous CARE would give K = √(q/r) I
-  whatever J is, with a closed-loop pole at −K/J ≈ −220 rad/s at S size: beyond what a 10 ms
-  loop can realise (it diverges when sampled). The discrete design keeps the inertia dependence
-  the paper credits LQR with.
-- For Q = q I, R = r I the DARE decouples along the principal axes of J (eigenvalues λ):
-  γ = dt/λ, p = (q + √(q² + 4 q r / γ²)) / 2, k = γ p / (r + γ² p), K = U diag(k) Uᵀ. That
-  closed form costs ~15 µs; ``method="scipy"`` uses scipy.linalg.solve_discrete_are instead
-  (~0.7 ms). Either is cached by inertia (rounded to 1e-7 kg·m²).
+Rate loop (the LQR), designed on the CURRENT inertia J (stage_params row 0) and the rotors'
+first-order lag τ_m (30 ms, the model's rotor time constant), discretised at the control period
+dt (zero-order hold, exact):
+- state x = [e, d]: e = Ω − Ω_cmd (3), d = τ_act − τ_ff (3) the delivered torque's deviation
+  from the feed-forward τ_ff = Ω × JΩ + J Ω̇_ff − τ_ext; input u = τ_cmd − τ_ff (3);
+  ė = J⁻¹ d, ḋ = (u − d)/τ_m.  Q = blkdiag(10 I, 0) (Table II's Q = 10 I on the rate error
+  only), R = I (Table II).  u = −K_e e − K_d d.
+- d is not measured: a first-order model of the motors, driven by the torque the allocated
+  (possibly saturated) thrusts give, predicts τ_act; it starts at τ_ff after :meth:`reset`.
+- ``motor_lag_s=0`` gives the lag-free design e⁺ = e + dt J⁻¹ u (K_d = 0). On the truth plant
+  it rings: with the 30 ms lag its rate loop has ζ = 0.18 at S, the attitude loop ζ = 0.06, and
+  mocap noise drives the rotors into saturation 37 % of the time in hover. The lag-aware design:
+  rate loop ζ 0.72–0.85, attitude loop ζ >= 0.52, at both sizes.
+- The DARE decouples along the principal axes of J (eigenvalues λ; Q = qI, R = rI are
+  rotation-invariant), so each axis is a 2-state, 1-input DARE. Closed form (Chang–Letov): the
+  closed-loop poles are the stable roots of r a(z)a(1/z) + q b(z)b(1/z), with b/a the transfer
+  u → e; that palindromic quartic is a quadratic in w = z + 1/z. Ackermann's formula then gives
+  K from the poles. ~25 µs for the three axes; ``method="scipy"`` solves the 6-state DARE with
+  scipy.linalg.solve_discrete_are (~1 ms). Gains are cached by inertia (rounded to 1e-7 kg·m²).
 
 Attitude → rate command: q_e = q⁻¹ ⊗ q_d split into tilt and yaw,
     Ω_cmd = 2 k_rp (q_xy,x, q_xy,y, 0) + 2 k_yaw sgn(q_e,w) (0, 0, q_z,z) + Rᵀ R_d Ω_d,
-with k_rp = 12 /s, k_yaw = 5 /s (rpg_quadrotor_control's defaults; the paper does not list them).
+with k_rp = 12 /s (rpg_quadrotor_control's default; the paper lists neither gain) and k_yaw = 2 /s,
+below rpg's 5 /s: the yaw torque lever here is only k_c/k_t = 15 mm, and with 5 /s the mocap
+attitude noise alone asked for yaw torques that clip a rotor in 45 % of the hover steps (14 % at 2).
 """
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -33,31 +43,81 @@ from onboard.model.vehicle import VehicleModel
 
 _CACHE_SIZE = 256
 _CACHE_QUANTUM_KG_M2 = 1e-7
+_MAX_ESTIMATOR_GAP_S = 0.5     # a longer gap between steps restarts the torque estimate
+
+
+@dataclass(frozen=True)
+class RateLqrGain:
+    """u = −rate e − torque d (3x3 each; torque is zero for the lag-free design)."""
+
+    rate: np.ndarray      # N·m per rad/s
+    torque: np.ndarray    # N·m per N·m
+
+
+def _zoh(lam: np.ndarray, dt_s: float, lag_s: float):
+    """Per-axis ZOH model of ė = d/λ, ḋ = (u − d)/τ: A = [[1, a12], [0, α]], B = [b1, b2]."""
+    alpha = math.exp(-dt_s / lag_s)
+    return alpha, lag_s * (1.0 - alpha) / lam, (dt_s - lag_s * (1.0 - alpha)) / lam, 1.0 - alpha
+
+
+def _augmented_closed_form(lam: np.ndarray, dt_s: float, lag_s: float, q: float, r: float):
+    alpha, a12, b1, b2 = _zoh(lam, dt_s, lag_s)
+    n1, n0 = b1, a12 * b2 - alpha * b1                     # b(z) = n1 z + n0, a(z) = (z − 1)(z − α)
+    c2, c1 = r * alpha, q * n0 * n1 - r * (1.0 + alpha) ** 2
+    c0 = 2.0 * r * (1.0 + alpha * alpha) + q * (n0 * n0 + n1 * n1)
+    disc = np.sqrt((c1 * c1 - 4.0 * c2 * c0).astype(complex))
+    poles = []
+    for w in ((-c1 + disc) / (2.0 * c2), (-c1 - disc) / (2.0 * c2)):
+        s = np.sqrt(w * w - 4.0)
+        z = 0.5 * (w - s)
+        poles.append(np.where(np.abs(z) > 1.0, 0.5 * (w + s), z))
+    p1, p0 = -(poles[0] + poles[1]).real, (poles[0] * poles[1]).real   # z² + p1 z + p0
+    phi_11, phi_12, phi_22 = 1.0 + p1 + p0, a12 * (1.0 + alpha + p1), alpha * alpha + p1 * alpha + p0
+    det = b2 * (alpha * b1 - b1 - a12 * b2)                 # det [B, AB]
+    return -b2 * phi_11 / det, (b1 * phi_22 - b2 * phi_12) / det
+
+
+def _augmented_scipy(inertia: np.ndarray, dt_s: float, lag_s: float, q: float, r: float):
+    alpha = math.exp(-dt_s / lag_s)
+    j_inv, eye, zero = np.linalg.inv(inertia), np.eye(3), np.zeros((3, 3))
+    a = np.block([[eye, lag_s * (1 - alpha) * j_inv], [zero, alpha * eye]])
+    b = np.vstack([(dt_s - lag_s * (1 - alpha)) * j_inv, (1 - alpha) * eye])
+    p = scipy.linalg.solve_discrete_are(a, b, np.block([[q * eye, zero], [zero, zero]]), r * eye)
+    k = np.linalg.solve(r * eye + b.T @ p @ b, b.T @ p @ a)
+    return k[:, :3], k[:, 3:]
 
 
 def body_rate_lqr_gain(inertia_kg_m2: np.ndarray, dt_s: float, q: float = 10.0, r: float = 1.0,
-                       method: str = "closed_form") -> np.ndarray:
-    """3x3 gain K (N·m per rad/s) of the discrete body-rate LQR, u = −K e."""
+                       method: str = "closed_form", motor_lag_s: float = 0.0) -> RateLqrGain:
+    """Gain of the discrete body-rate LQR (see the module docstring); ``motor_lag_s`` = 0: lag-free."""
     inertia = np.asarray(inertia_kg_m2, dtype=float)
+    if method not in ("closed_form", "scipy"):
+        raise ConfigError(f"LQR method must be 'closed_form' or 'scipy', got {method!r}")
+    if not (math.isfinite(motor_lag_s) and motor_lag_s >= 0):
+        raise ConfigError(f"motor_lag_s must be >= 0, got {motor_lag_s!r}")
+    if motor_lag_s > 0:
+        if method == "scipy":
+            return RateLqrGain(*_augmented_scipy(inertia, dt_s, motor_lag_s, q, r))
+        lam, u = np.linalg.eigh(inertia)
+        k_e, k_d = _augmented_closed_form(lam, dt_s, motor_lag_s, q, r)
+        return RateLqrGain((u * k_e) @ u.T, (u * k_d) @ u.T)
     if method == "scipy":
         b = dt_s * np.linalg.inv(inertia)
         p = scipy.linalg.solve_discrete_are(np.eye(3), b, q * np.eye(3), r * np.eye(3))
-        return np.linalg.solve(r * np.eye(3) + b.T @ p @ b, b.T @ p)
-    if method != "closed_form":
-        raise ConfigError(f"LQR method must be 'closed_form' or 'scipy', got {method!r}")
+        return RateLqrGain(np.linalg.solve(r * np.eye(3) + b.T @ p @ b, b.T @ p), np.zeros((3, 3)))
     lam, u = np.linalg.eigh(inertia)
     gam = dt_s / lam
     p = 0.5 * (q + np.sqrt(q * q + 4.0 * q * r / gam ** 2))
     k = gam * p / (r + gam ** 2 * p)
-    return (u * k) @ u.T
+    return RateLqrGain((u * k) @ u.T, np.zeros((3, 3)))
 
 
 @dataclass(frozen=True)
 class LqrGains:
-    q_rate: float = 10.0             # Table II, Q = 10 I
+    q_rate: float = 10.0             # Table II, Q = 10 I (on the rate error)
     r_torque: float = 1.0            # Table II, R = I
     k_rp_1_s: float = 12.0           # tilt error → roll/pitch rate
-    k_yaw_1_s: float = 5.0           # yaw error → yaw rate
+    k_yaw_1_s: float = 2.0           # yaw error → yaw rate (rpg: 5; see the module docstring)
 
     def __post_init__(self):
         for name in ("q_rate", "r_torque", "k_rp_1_s", "k_yaw_1_s"):
@@ -77,40 +137,71 @@ def tilt_prioritized_rates(rot: np.ndarray, rot_des: np.ndarray, k_rp: float, k_
 
 
 class BodyRateLqrController(CascadeController):
-    """Implements :class:`onboard.control.base.Controller`."""
+    """Implements :class:`onboard.control.base.Controller`.
+
+    ``motor_lag_s``: None = the model's rotor time constant (lag-aware design, default);
+    0 = the lag-free design (rings on the truth plant, kept for comparison).
+    """
 
     name = "lqr"
 
     def __init__(self, model: VehicleModel, position_gains: PositionGains | None = None,
-                 gains: LqrGains | None = None, control_period_s: float = 0.01, method: str = "closed_form"):
+                 gains: LqrGains | None = None, control_period_s: float = 0.01, method: str = "closed_form",
+                 motor_lag_s: float | None = None):
         super().__init__(model, position_gains)
         self.gains = gains or LqrGains()
         if not (np.isfinite(control_period_s) and control_period_s > 0):
             raise ConfigError(f"control_period_s must be > 0, got {control_period_s!r}")
         self.control_period_s = float(control_period_s)
+        self.motor_lag_s = float(model.config.rotor.time_constant_s if motor_lag_s is None else motor_lag_s)
         self.method = method
-        body_rate_lqr_gain(np.eye(3) * 0.01, control_period_s, method=method)   # validates method
-        self._cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
+        self._cache: OrderedDict[bytes, RateLqrGain] = OrderedDict()
+        self.gain(np.eye(3) * 0.01)                  # validates method and lag
+        self._cache.clear()
 
-    def gain(self, inertia_kg_m2: np.ndarray) -> np.ndarray:
+    def reset(self) -> None:
+        super().reset()
+        self._torque_est_flu_nm: np.ndarray | None = None    # τ_act predicted at _t_est_s
+        self._torque_applied_flu_nm = np.zeros(3)
+        self._t_est_s = 0.0
+
+    def gain(self, inertia_kg_m2: np.ndarray) -> RateLqrGain:
         """LQR gain for this inertia, from the cache when the inertia has not changed."""
         key = np.round(inertia_kg_m2 / _CACHE_QUANTUM_KG_M2).astype(np.int64).tobytes()
         k = self._cache.get(key)
         if k is None:
             k = body_rate_lqr_gain(inertia_kg_m2, self.control_period_s, self.gains.q_rate,
-                                   self.gains.r_torque, self.method)
+                                   self.gains.r_torque, self.method, self.motor_lag_s)
             self._cache[key] = k
             if len(self._cache) > _CACHE_SIZE:
                 self._cache.popitem(last=False)
         return k
 
-    def attitude(self, omega: np.ndarray, outer: OuterLoopResult, row: StageRow):
+    def _delivered_torque(self, t_s: float, torque_ff: np.ndarray) -> np.ndarray:
+        """First-order motor model: the torque the rotors deliver now."""
+        est = self._torque_est_flu_nm
+        gap = t_s - self._t_est_s
+        if est is None or not (0.0 <= gap <= _MAX_ESTIMATOR_GAP_S):
+            return torque_ff.copy()
+        decay = math.exp(-gap / self.motor_lag_s)
+        return self._torque_applied_flu_nm + decay * (est - self._torque_applied_flu_nm)
+
+    def applied(self, t_s: float, torque_flu_nm: np.ndarray) -> None:
+        self._torque_applied_flu_nm = torque_flu_nm
+        self._t_est_s = float(t_s)
+
+    def attitude(self, t_s: float, omega: np.ndarray, outer: OuterLoopResult, row: StageRow):
         g = self.gains
         r_rel = outer.rot.T @ outer.rot_des
         rate_cmd = (tilt_prioritized_rates(outer.rot, outer.rot_des, g.k_rp_1_s, g.k_yaw_1_s)
                     + r_rel @ outer.rate_ref_flu_rad_s)
         j = row.inertia_kg_m2
         k = self.gain(j)
-        torque = (-k @ (omega - rate_cmd) + cross3(omega, j @ omega)
-                  + j @ (r_rel @ outer.ang_acc_ref_flu_rad_s2) - row.tau_ext_flu_nm)
-        return torque, rate_cmd, {"lqr_gain": k}
+        torque_ff = cross3(omega, j @ omega) + j @ (r_rel @ outer.ang_acc_ref_flu_rad_s2) - row.tau_ext_flu_nm
+        torque = torque_ff - k.rate @ (omega - rate_cmd)
+        info = {"lqr_gain": k.rate, "lqr_torque_gain": k.torque}
+        if self.motor_lag_s > 0:
+            delivered = self._delivered_torque(t_s, torque_ff)
+            self._torque_est_flu_nm = info["torque_delivered_flu_nm"] = delivered
+            torque = torque - k.torque @ (delivered - torque_ff)
+        return torque, rate_cmd, info

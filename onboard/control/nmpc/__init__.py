@@ -6,6 +6,7 @@
 - :mod:`.solver` the RTI (compiled linearisation + hpipm)
 - :mod:`.controller` NmpcController, the Controller contract with failure handling
 - :mod:`.stage_params` StageParamProvider ("morph_aware" | "frozen")
+- :mod:`.disturbance` offset-free option: disturbance observer and target correction
 """
 from onboard.control.nmpc.config import NmpcConfig
 from onboard.control.nmpc.reference import hover_window

@@ -8,6 +8,7 @@ Example TOML::
     weight_pos = [200.0, 200.0, 200.0]
     terminal_weight_scale = 1.0
     max_degraded_steps = 3
+    disturbance_observer = true
 """
 from __future__ import annotations
 
@@ -55,6 +56,12 @@ class NmpcConfig:
     qp_iter_max: int = 30
     cache_dir: str | None = None            # None: default_cache_dir()
     opt_flags: tuple[str, ...] = ("-O3",)   # gcc optimisation flags (part of the cache key)
+    # Offset-free option (disturbance.py): estimate f_ext / tau_ext, correct the targets.
+    disturbance_observer: bool = True
+    dob_force_time_constant_s: float = 0.2
+    dob_torque_time_constant_s: float = 0.2
+    dob_max_force_n: float = 5.0
+    dob_max_torque_nm: float = 0.3
 
     def __post_init__(self):
         def need(cond: bool, field: str, what: str):
@@ -73,6 +80,8 @@ class NmpcConfig:
         need(isinstance(self.max_degraded_steps, int) and self.max_degraded_steps >= 0,
              "max_degraded_steps", "must be an integer >= 0")
         need(self.qp_mode in QP_MODES, "qp_mode", f"must be one of {QP_MODES}")
+        for name in ("dob_force_time_constant_s", "dob_torque_time_constant_s", "dob_max_force_n", "dob_max_torque_nm"):
+            need(math.isfinite(getattr(self, name)) and getattr(self, name) > 0, name, "must be > 0")
         need(isinstance(self.qp_iter_max, int) and self.qp_iter_max >= 1, "qp_iter_max", "must be >= 1")
 
     @property

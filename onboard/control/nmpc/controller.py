@@ -4,6 +4,10 @@ Failure handling: every step checks the QP status and the finiteness of the solu
 failure the controller returns the previous solution shifted by one control period (DEGRADED)
 for at most ``max_degraded_steps`` steps, then FAILED so the caller switches to its fallback.
 Thrusts are always finite and within the bounds.
+
+Offset-free option (``config.disturbance_observer``, on by default): the estimate of
+:class:`~onboard.control.nmpc.disturbance.DisturbanceObserver` is added to f_ext / τ_ext on every
+stage and the reference thrusts and attitude are corrected for it (disturbance.py).
 """
 from __future__ import annotations
 
@@ -15,6 +19,7 @@ import numpy as np
 from onboard.control.base import ControllerStatus, ControlOutput, ReferenceWindow
 from onboard.control.nmpc.codegen import BuildResult, Progress
 from onboard.control.nmpc.config import NmpcConfig
+from onboard.control.nmpc.disturbance import DisturbanceObserver, add_estimate, correct_reference
 from onboard.control.nmpc.problem import NPAR, NX, NmpcProblem
 from onboard.control.nmpc.solver import RtiSolver, build_rti
 from onboard.errors import ConfigError
@@ -39,6 +44,8 @@ class NmpcController:
         self._x_ref = np.zeros((n + 1, NX))
         self._u_lo, self._u_hi = self.config.thrust_min_n, self.config.thrust_max_n
         self._inject_remaining = 0
+        self.observer = (DisturbanceObserver.from_config(self.config, self.vehicle)
+                         if self.config.disturbance_observer else None)
         self.reset()
 
     # ------------------------------------------------------------------ API
@@ -46,6 +53,8 @@ class NmpcController:
         self._initialised = False
         self._degraded_steps = 0
         self.status = ControllerStatus.OK
+        if self.observer is not None:
+            self.observer.reset()
 
     def inject_failure(self, n_steps: int = 1) -> None:
         """Fault injection: treat the next ``n_steps`` solves as failed."""
@@ -69,7 +78,15 @@ class NmpcController:
         x_ref[:, 3:6] = ref.vel_enu_m_s
         x_ref[:, 6:10] = ref.quat_wxyz
         x_ref[:, 10:13] = ref.rate_flu_rad_s
-        pb.pack_params(sol.params, x0, stage_params, x_ref, ref.thrusts_n[:pb.N])
+        u_ref = ref.thrusts_n[:pb.N]
+        obs = self.observer
+        if obs is not None:
+            obs.update(state, stage_params[0])
+            stage_params = add_estimate(stage_params, obs.force_enu_n, obs.torque_flu_nm)
+            x_ref[:, 6:10], u_ref = correct_reference(stage_params, ref.quat_wxyz, u_ref, obs.force_enu_n,
+                                                      obs.torque_flu_nm, self.vehicle.spin_ccw,
+                                                      self._u_lo, self._u_hi)
+        pb.pack_params(sol.params, x0, stage_params, x_ref, u_ref)
 
         ok = sol.solve()
         if self._inject_remaining > 0:
@@ -94,6 +111,8 @@ class NmpcController:
         if not np.all(np.isfinite(u0)):          # cannot happen with a finite guess; belt and braces
             u0 = np.clip(np.nan_to_num(ref.thrusts_n[0]), self._u_lo, self._u_hi)
             status = ControllerStatus.FAILED
+        if obs is not None:
+            obs.commanded(u0)
         x1 = pb.x_slice(1)
         return ControlOutput(
             thrusts_n=u0,
@@ -101,7 +120,9 @@ class NmpcController:
             solve_ms=sol.solve_s * 1e3,
             rate_cmd_flu_rad_s=w[x1.start + 10:x1.stop].copy(),   # predicted ω at t + dt_s
             collective_thrust_n=float(u0.sum()),
-            info={"qp_iterations": sol.qp_iterations, "degraded_steps": self._degraded_steps},
+            info={"qp_iterations": sol.qp_iterations, "degraded_steps": self._degraded_steps,
+                  **({"f_ext_hat_enu_n": obs.force_enu_n.copy(), "tau_ext_hat_flu_nm": obs.torque_flu_nm.copy()}
+                     if obs is not None else {})},
         )
 
     # -------------------------------------------------------------- helpers

@@ -1,0 +1,491 @@
+"""The simulated vehicle's world: walls with openings (gaps, holes), graspable objects, areas.
+
+Independent of time pacing: call :meth:`World.step` after every plant step (in-process closed
+loop or the real-time sim vehicle alike).
+
+- **Vehicle solid:** the ring's four rim strips (outer square of side L, inner opening
+  L − 2 rim_width, thickness ``vehicle.thickness_m``) at the vehicle's pose.
+- **Gaps:** a wall (or a plate lying flat) with a rectangular opening = four panels (boxes).
+  Touching a panel is a collision; the smallest clearance to each gap's panels is tracked.
+  Clearance = smallest distance between the rim and the panels, from points sampled along the
+  edges of both (exact per point; edge-to-edge distances within a fraction of a millimetre).
+- **Objects:** shapes from the catalogue (onboard/interface/objects.toml) or inline, hanging at a
+  known spot (held from above, so the vehicle can rise around it from below) or resting on the
+  floor. Capture: while the object's footprint (its cross-section at the ring's plane) lies inside
+  the ring's opening, contracting until the opening touches it captures it: the servo stalls at
+  footprint + 2 rim_width (:class:`ObstructableServo`), the plant carries it as a
+  :class:`~onboard.model.Payload`. Opening the ring past the contact size drops it: it falls and
+  rests on the floor.
+- **Config:** versioned TOML (``sim/worlds/*.toml``), see :func:`load_world`.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+from onboard.errors import ConfigError
+from onboard.interface.catalogue import PayloadObject, default_catalogue, shape_inertia
+from onboard.model import GRAVITY_M_S2, Payload, VehicleModel
+from sim.plant import Plant, PlantConfig
+
+WORLDS_DIR = Path(__file__).with_name("worlds")
+SCHEMA_VERSION = 1
+_EDGE_SAMPLES = 41
+_TRACK_CLEARANCE_M = 0.25  # clearances above this are not tracked exactly (reported as inf)
+
+
+# ============================================================================ config
+class _Cfg(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    pass
+
+
+def _positive(where: str, *values: float) -> None:
+    if not all(math.isfinite(v) and v > 0 for v in values):
+        raise ValueError(f"{where} must be positive finite numbers")
+
+
+class VehicleGeometry(_Cfg):
+    thickness_m: float = 0.08        # vertical extent of the rim (motors and mounted parts)
+    z_centre_m: float = 0.0          # body z of its middle
+
+
+class GapConfig(_Cfg):
+    """A rectangular opening centred at ``centre_enu_m`` in a plate normal to ``normal_enu``.
+    Horizontal normal: ``width_m`` horizontal, ``height_m`` vertical. Vertical normal (a frame
+    lying flat): ``width_m`` along x, ``height_m`` along y."""
+
+    name: str
+    centre_enu_m: tuple[float, float, float]
+    normal_enu: tuple[float, float, float]
+    width_m: float
+    height_m: float
+    wall_thickness_m: float = 0.04
+    wall_extent_m: float = 1.0       # solid beyond each edge of the opening
+
+    def __post_init__(self):
+        _positive(f"gap {self.name}: width_m, height_m, wall_thickness_m, wall_extent_m",
+                  self.width_m, self.height_m, self.wall_thickness_m, self.wall_extent_m)
+        if math.hypot(*self.normal_enu) < 1e-6:
+            raise ValueError(f"gap {self.name}: normal_enu must not be zero")
+
+
+class ObjectConfig(_Cfg):
+    """A graspable object: ``object_id`` from the catalogue, or shape + dimensions + mass."""
+
+    name: str
+    pos_enu_m: tuple[float, float, float]          # its COG
+    object_id: str | None = None
+    shape: str | None = None                       # box | cylinder | ellipsoid
+    dimensions_m: tuple[float, float, float] | None = None
+    mass_kg: float | None = None
+    yaw_rad: float = 0.0
+    support: str = "hanging"                       # hanging (held from above) | floor
+
+    def __post_init__(self):
+        if self.support not in ("hanging", "floor"):
+            raise ValueError(f"object {self.name}: support must be 'hanging' or 'floor'")
+        if self.object_id is None and (self.shape is None or self.dimensions_m is None or self.mass_kg is None):
+            raise ValueError(f"object {self.name}: give object_id, or shape, dimensions_m and mass_kg")
+
+
+class AreaConfig(_Cfg):
+    name: str
+    centre_enu_m: tuple[float, float, float]
+    size_m: tuple[float, float]                    # x, y extents on the floor
+
+    def __post_init__(self):
+        _positive(f"area {self.name}: size_m", *self.size_m)
+
+
+class WorldConfig(_Cfg):
+    schema_version: int
+    name: str
+    description: str = ""
+    floor_z_m: float = 0.0
+    vehicle: VehicleGeometry = VehicleGeometry()
+    gaps: list[GapConfig] = []
+    objects: list[ObjectConfig] = []
+    areas: list[AreaConfig] = []
+
+
+def load_world(path: Path | str) -> WorldConfig:
+    """Read a world TOML (a path, or a name in sim/worlds/); :class:`ConfigError` naming the field."""
+    p = Path(path)
+    if not p.suffix and not p.exists():
+        p = WORLDS_DIR / f"{p}.toml"
+    try:
+        doc = tomllib.loads(p.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"{p}: {exc}") from None
+    if doc.get("schema_version") != SCHEMA_VERSION:
+        raise ConfigError(f"{p}: schema_version must be {SCHEMA_VERSION}")
+    try:
+        return msgspec.convert(doc, WorldConfig)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
+
+
+# ============================================================================ geometry
+@dataclass(frozen=True)
+class Obb:
+    centre: np.ndarray     # (3,) world
+    rot: np.ndarray        # (3, 3) columns = box axes in the world
+    half: np.ndarray       # (3,) half extents
+
+
+def quat_to_rot(q) -> np.ndarray:
+    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def obb_overlap(a: Obb, b: Obb) -> bool:
+    """Separating-axis test of two oriented boxes (touching counts as overlapping)."""
+    r = a.rot.T @ b.rot
+    t = a.rot.T @ (b.centre - a.centre)
+    abs_r = np.abs(r) + 1e-12
+    if np.any(np.abs(t) > a.half + abs_r @ b.half):
+        return False
+    if np.any(np.abs(r.T @ t) > a.half @ abs_r + b.half):
+        return False
+    for i in range(3):
+        for j in range(3):
+            i1, i2, j1, j2 = (i + 1) % 3, (i + 2) % 3, (j + 1) % 3, (j + 2) % 3
+            ra = a.half[i1] * abs_r[i2, j] + a.half[i2] * abs_r[i1, j]
+            rb = b.half[j1] * abs_r[i, j2] + b.half[j2] * abs_r[i, j1]
+            if abs(t[i2] * r[i1, j] - t[i1] * r[i2, j]) > ra + rb:
+                return False
+    return True
+
+
+def signed_distance(points: np.ndarray, box: Obb) -> np.ndarray:
+    """Signed distance (negative inside) of world points (M, 3) to a box."""
+    local = (points - box.centre) @ box.rot
+    q = np.abs(local) - box.half
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+    return outside + np.minimum(q.max(axis=1), 0.0)
+
+
+def _edge_template() -> tuple[np.ndarray, np.ndarray]:
+    """Start corners (12, 3) and directions (12, 3) of a unit cube's edges, s in [-1, 1]."""
+    starts, dirs = [], []
+    for axis in range(3):
+        o1, o2 = (axis + 1) % 3, (axis + 2) % 3
+        for s1 in (-1.0, 1.0):
+            for s2 in (-1.0, 1.0):
+                c = np.zeros(3)
+                c[o1], c[o2] = s1, s2
+                d = np.zeros(3)
+                d[axis] = 1.0
+                starts.append(c)
+                dirs.append(d)
+    return np.array(starts), np.array(dirs)
+
+
+_EDGE_BASE, _EDGE_DIR = _edge_template()
+_U = np.linspace(-1.0, 1.0, _EDGE_SAMPLES)
+
+
+def edge_points(box: Obb, near: np.ndarray | None = None, radius_m: float = math.inf) -> np.ndarray:
+    """Points along the 12 edges of ``box``; with ``near``, only the parts within ``radius_m``."""
+    base = box.centre + (_EDGE_BASE * box.half) @ box.rot.T        # (12, 3)
+    d = (_EDGE_DIR * box.half) @ box.rot.T                          # (12, 3): s = ±1 at the ends
+    lo, hi = np.full(12, -1.0), np.full(12, 1.0)
+    if near is not None:
+        # |base + s d − near|² <= r²  →  s in [s0 − w, s0 + w]
+        rel = base - near
+        dd = np.einsum("ij,ij->i", d, d)
+        s0 = -np.einsum("ij,ij->i", rel, d) / dd
+        disc = s0 * s0 - (np.einsum("ij,ij->i", rel, rel) - radius_m * radius_m) / dd
+        w = np.sqrt(np.maximum(disc, 0.0))
+        lo, hi = np.maximum(lo, s0 - w), np.minimum(hi, s0 + w)
+        keep = (disc >= 0) & (lo <= hi)
+        base, d, lo, hi = base[keep], d[keep], lo[keep], hi[keep]
+    s = lo[:, None] + (_U[None, :] + 1) * 0.5 * (hi - lo)[:, None]  # (E, n)
+    return (base[:, None, :] + s[:, :, None] * d[:, None, :]).reshape(-1, 3)
+
+
+def rim_boxes(pos_enu_m, rot: np.ndarray, size_m: float, rim_width_m: float,
+              geometry: VehicleGeometry) -> list[Obb]:
+    """The four rim strips of the ring (front, rear, left, right) in the world."""
+    h, w, t, zc = size_m / 2, rim_width_m, geometry.thickness_m / 2, geometry.z_centre_m
+    c = h - w / 2
+    body = [((c, 0, zc), (w / 2, h, t)), ((-c, 0, zc), (w / 2, h, t)),
+            ((0, c, zc), (h - w, w / 2, t)), ((0, -c, zc), (h - w, w / 2, t))]
+    p = np.asarray(pos_enu_m, dtype=float)
+    return [Obb(p + rot @ np.array(cb, float), rot, np.array(hb, float)) for cb, hb in body]
+
+
+def clearance_m(rim: list[Obb], solids: list[Obb]) -> float:
+    """Smallest distance between the rim and the solids (≤ 0: touching or overlapping)."""
+    if any(obb_overlap(r, s) for r in rim for s in solids):
+        return 0.0
+    centre = np.mean([r.centre for r in rim], axis=0)
+    radius = max(float(np.linalg.norm(r.half)) + float(np.linalg.norm(r.centre - centre)) for r in rim)
+    rim_pts = np.concatenate([edge_points(r) for r in rim])
+    best = math.inf
+    for s in solids:
+        best = min(best, float(signed_distance(rim_pts, s).min()))
+        pts = edge_points(s, centre, radius + 0.2)
+        if len(pts):
+            best = min(best, min(float(signed_distance(pts, r).min()) for r in rim))
+    return best
+
+
+def gap_panels(gap: GapConfig) -> list[Obb]:
+    """The four solid panels around a gap's opening."""
+    n = np.asarray(gap.normal_enu, dtype=float)
+    n /= np.linalg.norm(n)
+    if abs(n[2]) > math.cos(math.radians(45)):
+        u, v = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+        u = u - (u @ n) * n
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+    else:
+        v = np.array([0.0, 0.0, 1.0])
+        u = np.cross(v, n)
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+    rot = np.column_stack([n, u, v])
+    c = np.asarray(gap.centre_enu_m, dtype=float)
+    hw, hh, e, ht = gap.width_m / 2, gap.height_m / 2, gap.wall_extent_m, gap.wall_thickness_m / 2
+    panels = []
+    for side in (-1, 1):   # beside the opening (full height incl. the corners)
+        panels.append(Obb(c + u * side * (hw + e / 2), rot, np.array([ht, e / 2, hh + e])))
+        panels.append(Obb(c + v * side * (hh + e / 2), rot, np.array([ht, hw, e / 2])))
+    return panels
+
+
+# ============================================================================ objects
+def footprint_extents_m(shape: str, dims_m, rel_yaw_rad: float, height_rel_cog_m: float) -> tuple[float, float]:
+    """Extents along the ring's x and y of the object's cross-section at a height from its COG."""
+    a, b, c = dims_m[0] / 2, dims_m[1] / 2, dims_m[2] / 2
+    cs, sn = abs(math.cos(rel_yaw_rad)), abs(math.sin(rel_yaw_rad))
+    if shape == "cylinder":
+        return 2 * a, 2 * a
+    if shape == "ellipsoid":
+        k = math.sqrt(max(0.0, 1.0 - (height_rel_cog_m / c) ** 2))
+        ak, bk = a * k, b * k
+        return (2 * math.hypot(ak * cs, bk * sn), 2 * math.hypot(ak * sn, bk * cs))
+    return 2 * (a * cs + b * sn), 2 * (a * sn + b * cs)
+
+
+@dataclass
+class WorldObject:
+    name: str
+    shape: str
+    dims_m: tuple[float, float, float]
+    mass_kg: float
+    inertia_kg_m2: tuple[float, float, float]
+    support: str
+    pos_enu_m: np.ndarray
+    yaw_rad: float
+    vel_enu_m_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    state: str = "placed"              # placed | held | falling | resting
+    inside: bool = False               # its footprint was inside the ring's opening
+    contact_size_m: float | None = None
+    offset_body_m: np.ndarray | None = None
+    rel_yaw_rad: float = 0.0
+    captured_t_s: float | None = None
+    released_t_s: float | None = None
+
+    def obb(self) -> Obb:
+        return Obb(self.pos_enu_m.copy(), _rot_z(self.yaw_rad), np.asarray(self.dims_m) / 2)
+
+
+def _make_object(cfg: ObjectConfig, catalogue: dict[str, PayloadObject]) -> WorldObject:
+    if cfg.object_id is not None:
+        if cfg.object_id not in catalogue:
+            raise ConfigError(f"object {cfg.name}: unknown object_id {cfg.object_id!r}")
+        o = catalogue[cfg.object_id]
+        shape, dims, mass, inertia = o.shape, o.dimensions_m, o.mass_kg, o.inertia_kg_m2
+    else:
+        shape, dims, mass = cfg.shape, cfg.dimensions_m, cfg.mass_kg
+        inertia = shape_inertia(shape, dims, mass)
+    return WorldObject(cfg.name, shape, tuple(dims), mass, tuple(inertia), cfg.support,
+                       np.asarray(cfg.pos_enu_m, dtype=float), cfg.yaw_rad)
+
+
+# ============================================================================ servo with a stall
+class ObstructableServo:
+    """The paper's first-order size servo (eq. 13, as the Plant's internal model), plus a lower
+    bound where the ring stalls against a grasped object. Use as the Plant's ``size_source``."""
+
+    def __init__(self, model: VehicleModel, plant_config: PlantConfig, initial_size_m: float):
+        self.model, self.cfg = model, plant_config
+        self.size_m = float(initial_size_m)
+        self.min_size_m: float | None = None
+        self.stuck = False                # fault injection: the size does not move
+        self.plant: Plant | None = None
+
+    def __call__(self) -> float:
+        if self.stuck:
+            return self.size_m
+        target = self.plant.size_target_m if self.plant is not None else self.size_m
+        rate = (target - self.size_m) / self.cfg.servo_sigma_s
+        rate = max(-self.cfg.servo_max_rate_m_s, min(self.cfg.servo_max_rate_m_s, rate))
+        lo = max(self.model.size_min_m, self.min_size_m or 0.0)
+        self.size_m = float(min(max(self.size_m + rate * self.cfg.dt_s, lo), self.model.size_max_m))
+        return self.size_m
+
+
+# ============================================================================ the world
+@dataclass
+class GapRecord:
+    name: str
+    min_clearance_m: float = math.inf
+    size_at_min_m: float = math.nan
+    t_at_min_s: float = math.nan
+
+
+@dataclass(frozen=True)
+class Collision:
+    t_s: float
+    what: str
+    pos_enu_m: tuple[float, float, float]
+    size_m: float
+
+
+class World:
+    """Solids and objects around one vehicle; see the module docstring."""
+
+    def __init__(self, config: WorldConfig, model: VehicleModel,
+                 catalogue: dict[str, PayloadObject] | None = None, drop_margin_m: float = 0.005):
+        self.config = config
+        self.model = model
+        self.rim_width_m = model.rim_width_m
+        self.drop_margin_m = drop_margin_m
+        cat = catalogue if catalogue is not None else default_catalogue()
+        self.objects = [_make_object(o, cat) for o in config.objects]
+        self._gaps = [(g, gap_panels(g)) for g in config.gaps]
+        self.gap_records = {g.name: GapRecord(g.name) for g in config.gaps}
+        self.collisions: list[Collision] = []
+        self.servo: ObstructableServo | None = None
+
+    # ------------------------------------------------------------------ plant
+    def make_plant(self, plant_config: PlantConfig | None = None, initial_pos_enu_m=(0.0, 0.0, 0.0),
+                   initial_size_m: float | None = None) -> Plant:
+        """A plant whose size follows :class:`ObstructableServo` (so captures stall it)."""
+        cfg = plant_config or PlantConfig()
+        size0 = self.model.size_max_m if initial_size_m is None else initial_size_m
+        self.servo = ObstructableServo(self.model, cfg, size0)
+        plant = Plant(self.model, cfg, size_source=self.servo, initial_size_m=size0,
+                      initial_pos_enu_m=initial_pos_enu_m)
+        self.servo.plant = plant
+        return plant
+
+    @property
+    def obstruction_min_size_m(self) -> float | None:
+        """The size below which the ring cannot close now (a held object), for external servos."""
+        held = [o.contact_size_m for o in self.objects if o.state == "held"]
+        return max(held) if held else None
+
+    # ------------------------------------------------------------------ step
+    def step(self, plant: Plant) -> None:
+        s = plant.state()
+        rot = quat_to_rot(s.quat_wxyz)
+        self._objects_step(plant, s, rot)
+        if self.servo is not None:
+            self.servo.min_size_m = self.obstruction_min_size_m
+        rim = rim_boxes(s.pos_enu_m, rot, s.size_m, self.rim_width_m, self.config.vehicle)
+        radius = math.hypot(s.size_m / 2 * math.sqrt(2), self.config.vehicle.thickness_m / 2 + abs(
+            self.config.vehicle.z_centre_m))
+        for gap, panels in self._gaps:
+            rec = self.gap_records[gap.name]
+            # Exact clearance only where it could be a new minimum (or a collision).
+            bound = min(rec.min_clearance_m, _TRACK_CLEARANCE_M)
+            near = [p for p in panels if float(signed_distance(s.pos_enu_m[None], p)[0]) - radius < bound]
+            if not near:
+                continue
+            c = clearance_m(rim, near)
+            if c < rec.min_clearance_m:
+                rec.min_clearance_m, rec.size_at_min_m, rec.t_at_min_s = c, s.size_m, s.t_s
+            if c <= 0.0:
+                self._collide(s, f"gap {gap.name}")
+        for o in self.objects:
+            if o.state in ("placed", "resting") and any(obb_overlap(r, o.obb()) for r in rim):
+                self._collide(s, f"object {o.name}")
+
+    def _collide(self, s, what: str) -> None:
+        if not self.collisions or self.collisions[-1].what != what or s.t_s - self.collisions[-1].t_s > 0.1:
+            self.collisions.append(Collision(s.t_s, what, tuple(float(x) for x in s.pos_enu_m), s.size_m))
+
+    def _objects_step(self, plant: Plant, s, rot: np.ndarray) -> None:
+        yaw = math.atan2(rot[1, 0], rot[0, 0])
+        opening_half = (s.size_m - 2 * self.rim_width_m) / 2
+        dt = plant.config.dt_s
+        for o in self.objects:
+            if o.state == "held":
+                o.pos_enu_m = s.pos_enu_m + rot @ o.offset_body_m
+                o.vel_enu_m_s = s.vel_enu_m_s.copy()
+                o.yaw_rad = yaw + o.rel_yaw_rad
+                if s.size_m > o.contact_size_m + self.drop_margin_m:
+                    plant.attach_payload(None)
+                    o.state, o.released_t_s = "falling", s.t_s
+                continue
+            if o.state == "falling":
+                o.vel_enu_m_s = o.vel_enu_m_s + np.array([0.0, 0.0, -GRAVITY_M_S2 * dt])
+                o.pos_enu_m = o.pos_enu_m + o.vel_enu_m_s * dt
+                rest_z = self.config.floor_z_m + o.dims_m[2] / 2
+                if o.pos_enu_m[2] <= rest_z:
+                    o.pos_enu_m[2], o.vel_enu_m_s, o.state = rest_z, np.zeros(3), "resting"
+                continue
+            rel = _rot_z(yaw).T @ (o.pos_enu_m - s.pos_enu_m)
+            rel_yaw = o.yaw_rad - yaw
+            h = -rel[2] + self.config.vehicle.z_centre_m   # ring plane height above the object's COG
+            in_plane = abs(h) <= o.dims_m[2] / 2 - 0.01
+            ex, ey = footprint_extents_m(o.shape, o.dims_m, rel_yaw, h) if in_plane else (0.0, 0.0)
+            margins = opening_half - (np.abs(rel[:2]) + np.array([ex, ey]) / 2)
+            if not in_plane:
+                o.inside = False
+            elif o.inside or np.all(margins > 0):
+                o.inside = True
+                if 2 * opening_half <= max(ex, ey) + 1e-6:  # touching both sides
+                    self._capture(o, plant, s, rel, rel_yaw, ex, ey)
+                elif np.any(margins < 0):
+                    # the rim pushes the object toward the ring's centre
+                    rel[:2] -= np.sign(rel[:2]) * np.maximum(-margins, 0.0)
+                    o.pos_enu_m = s.pos_enu_m + _rot_z(yaw) @ rel
+
+    def _capture(self, o: WorldObject, plant: Plant, s, rel, rel_yaw: float, ex: float, ey: float) -> None:
+        """The opening closed on the object (pushed to the centre of the contact axis): it is
+        held and the servo stalls at its footprint."""
+        off = rel.copy()
+        half_open_after = max(ex, ey) / 2
+        if ex >= ey:
+            off[0] = 0.0
+            off[1] = float(np.clip(off[1], -(half_open_after - ey / 2), half_open_after - ey / 2))
+        else:
+            off[1] = 0.0
+            off[0] = float(np.clip(off[0], -(half_open_after - ex / 2), half_open_after - ex / 2))
+        r = _rot_z(rel_yaw)
+        inertia = r @ np.diag(o.inertia_kg_m2) @ r.T
+        o.state, o.offset_body_m, o.rel_yaw_rad = "held", off, rel_yaw
+        o.contact_size_m = max(ex, ey) + 2 * self.rim_width_m
+        o.captured_t_s = s.t_s
+        plant.attach_payload(Payload(o.mass_kg, inertia, off, name=o.name))
+        if self.servo is not None:
+            self.servo.min_size_m = o.contact_size_m
+            self.servo.size_m = max(self.servo.size_m, o.contact_size_m)
+
+    # ------------------------------------------------------------------ report
+    def in_area(self, obj: WorldObject, area_name: str) -> bool:
+        a = next(a for a in self.config.areas if a.name == area_name)
+        return all(abs(obj.pos_enu_m[i] - a.centre_enu_m[i]) <= a.size_m[i] / 2 for i in range(2))
+
+    def min_clearance_m(self) -> float:
+        return min((r.min_clearance_m for r in self.gap_records.values()), default=math.inf)
+
+    def object(self, name: str) -> WorldObject:
+        return next(o for o in self.objects if o.name == name)

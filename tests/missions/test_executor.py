@@ -1,0 +1,274 @@
+"""The mission executor without physics: submission, rejection, idle, abort, e-stop, threads."""
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from onboard.interface.catalogue import default_catalogue
+from onboard.interface.limits import Geofence, VehicleLimits
+from onboard.interface.missionfile import load_mission_file
+from onboard.interface.schemas import (
+    Abort, CrossGap, EventKind, Goto, Grasp, Hold, Mission, MissionState, Morph, Takeoff,
+)
+from onboard.interface.validation import MissionContext, validate_mission
+from onboard.missions import MissionExecutor, VehicleSnapshot, builtin_sequence
+from onboard.missions.planning import ServoPlanModel, limits_from_model, plan_gap
+from onboard.model import VehicleModel
+
+MODEL = VehicleModel.default()
+
+
+def snap(t=0.0, pos=(0.0, 0.0, 1.0), on_ground=False, size=0.414, servo_ok=True) -> VehicleSnapshot:
+    return VehicleSnapshot(t_s=t, pos_enu_m=np.array(pos, float), vel_enu_m_s=np.zeros(3),
+                           quat_wxyz=np.array([1.0, 0, 0, 0]), rate_flu_rad_s=np.zeros(3), size_m=size,
+                           size_target_m=size, servo_ok=servo_ok, on_ground=on_ground,
+                           thrusts_n=np.full(4, 4.08), battery_remaining_frac=1.0, mass_kg_model=1.665)
+
+
+@pytest.fixture
+def ex():
+    events = []
+    e = MissionExecutor(MODEL, VehicleLimits(), Geofence(), events.append, "v1")
+    e.events = events
+    e.reference(snap())
+    return e
+
+
+def gap(width_m=0.40, **kw) -> CrossGap:
+    args = dict(centre_enu_m=(0.0, 0.0, 1.0), normal_enu=(1.0, 0.0, 0.0), width_m=width_m, height_m=0.6,
+                speed_m_s=1.0)
+    args.update(kw)
+    return CrossGap(**args)
+
+
+def mission(*steps, mid="m") -> Mission:
+    return Mission(mission_id=mid, steps=list(steps))
+
+
+def state_of(e: MissionExecutor):
+    w = e.reference(snap(t=e._now()))
+    return e.status(), e.payload(), e.size_target_m(), w.pos_enu_m[0].copy()
+
+
+def test_that_limits_take_the_vehicles_facts_from_the_model():
+    lim = limits_from_model(MODEL, VehicleLimits(gap_clearance_m=0.05), ServoPlanModel())
+    assert lim.grab_opening_offset_m == pytest.approx(0.12)
+    assert lim.grab_opening_m(lim.size_min_m) == pytest.approx(0.164)
+    assert lim.grab_opening_m(lim.size_max_m) == pytest.approx(0.294)
+    assert lim.gap_clearance_m == 0.05  # site settings are kept
+
+
+def test_that_idle_on_the_ground_references_the_ground_with_zero_thrust():
+    e = MissionExecutor(MODEL, VehicleLimits(), Geofence(), lambda ev: None, "v1")
+    w = e.reference(snap(pos=(0.5, -0.2, 0.0), on_ground=True))
+    assert e.is_grounded()
+    assert np.allclose(w.pos_enu_m, [0.5, -0.2, 0.0])
+    assert np.all(w.thrusts_n == 0.0)
+    assert w.pos_enu_m.shape == (21, 3) and w.dt_s == 0.05
+
+
+def test_that_idle_in_the_air_holds_the_position_with_hover_thrust(ex):
+    w = ex.reference(snap(t=0.5, pos=(0.02, 0.0, 1.01)))
+    assert np.allclose(w.pos_enu_m, [0.0, 0.0, 1.0])
+    assert w.thrusts_n[0].sum() == pytest.approx(1.665 * 9.81, rel=1e-3)
+    assert not ex.is_grounded() and ex.status().state is MissionState.IDLE
+
+
+def test_that_the_builtin_sequence_is_a_valid_mission_from_the_ground():
+    m = builtin_sequence()
+    names = [type(s).__name__ for s in m.steps]
+    assert names[0] == "Takeoff" and names[-1] == "Land" and "Figure8" in names
+    assert [s.size_m for s in m.steps if isinstance(s, Morph)] == [0.284, 0.414]
+    e = MissionExecutor(MODEL, VehicleLimits(), Geofence(), lambda ev: None, "v1")
+    assert e.submit(m, snap(pos=(0, 0, 0), on_ground=True)).accepted
+
+
+def test_that_the_paper_mission_files_are_accepted():
+    for name, start in (("gap_horizontal", (-2.0, 0, 0)), ("hole_vertical", (0, 0, 0)),
+                        ("grasp_transport", (0, 0, 0)), ("morph_figure8", (0, 0, 0))):
+        e = MissionExecutor(MODEL, VehicleLimits(), Geofence(), lambda ev: None, "v1")
+        r = e.submit(load_mission_file(f"missions/{name}.toml"), snap(pos=start, on_ground=True))
+        assert r.accepted, (name, r.reasons)
+
+
+@pytest.mark.parametrize("bad, fragment", [
+    (mission(gap(width_m=0.30)), "narrower than S size"),
+    (mission(gap(pass_size_m=0.39)), "does not fit"),
+    (mission(gap(approach_m=0.5, speed_m_s=2.0)), "too short"),
+    (mission(Grasp(object_pos_enu_m=(1, 0, 1.2), dimensions_m=(0.28, 0.12, 0.3))), "does not fit the 0.294 m"),
+    (mission(Grasp(object_pos_enu_m=(1, 0, 1.2), dimensions_m=(0.15, 0.10, 0.3))), "narrower than the 0.164 m"),
+    (mission(Grasp(object_pos_enu_m=(1, 0, 1.2), dimensions_m=(0.19, 0.12, 0.3), mass_kg=0.5,
+                   inertia_kg_m2=(0.01, 0.01, 0.01))), "thrust-to-weight"),
+    (mission(Goto(pos_enu_m=(math.nan, 0.0, 1.0))), "not a finite number"),
+    (mission(Hold(duration_s=1.0), Abort()), "only step"),
+])
+def test_that_an_unflyable_mission_is_rejected_with_its_reason_and_changes_nothing(ex, bad, fragment):
+    before = state_of(ex)
+    reply = ex.submit(bad, snap(t=ex._now()))
+    assert not reply.accepted
+    assert any(fragment in r for r in reply.reasons), reply.reasons
+    assert ex.events[-1].kind is EventKind.MISSION_REJECTED
+    after = state_of(ex)
+    assert before[0] == after[0] and before[1] is after[1] and before[2] == after[2]
+    assert np.allclose(before[3], after[3])
+
+
+def test_that_a_rejection_lists_every_reason(ex):
+    m = mission(gap(width_m=0.30), Goto(pos_enu_m=(9.0, 0.0, 1.0)), Morph(size_m=0.1))
+    reasons = ex.submit(m, snap()).reasons
+    assert len(reasons) >= 3
+    assert any(r.startswith("step 0") for r in reasons) and any(r.startswith("step 1") for r in reasons)
+    assert any(r.startswith("step 2") for r in reasons)
+
+
+def test_that_the_express_box_fits_and_a_catalogue_object_narrower_than_s_does_not(ex):
+    ok = mission(Grasp(object_pos_enu_m=(1, 0, 1.2), object_id="express_box"))
+    airborne = MissionContext(pos_enu_m=(0.0, 0.0, 1.0), airborne=True)
+    assert validate_mission(ok, ex.limits, Geofence(), airborne, default_catalogue()) == []
+    narrow = mission(Grasp(object_pos_enu_m=(1, 0, 1.2), object_id="bar"))  # 0.16 m < 0.164 m
+    assert not ex.submit(narrow, snap()).accepted
+
+
+def test_that_morphing_steps_are_rejected_when_the_servo_link_is_down(ex):
+    reply = ex.submit(mission(Morph(size_m=0.3)), snap(servo_ok=False))
+    assert not reply.accepted and "servo" in reply.reasons[0]
+    assert ex.submit(mission(Hold(duration_s=1.0)), snap(servo_ok=False)).accepted
+
+
+def test_that_a_second_mission_is_rejected_while_one_runs_but_an_abort_is_accepted(ex):
+    assert ex.submit(mission(Goto(pos_enu_m=(2.0, 0.0, 1.0)), Hold(duration_s=5.0), mid="first"), snap()).accepted
+    for k in range(1, 50):
+        ex.reference(snap(t=k * 0.01))
+    assert ex.status().state is MissionState.RUNNING
+    second = ex.submit(mission(Hold(duration_s=1.0), mid="second"), snap(t=0.5))
+    assert not second.accepted and "running" in second.reasons[0]
+    assert ex.status().mission_id == "first"
+    stop = ex.submit(mission(Abort(), mid="stop"), snap(t=0.5))
+    assert stop.accepted
+    assert ex.status().state is MissionState.ABORTED
+    aborted = [e for e in ex.events if e.kind is EventKind.MISSION_ABORTED]
+    assert aborted and aborted[-1].mission_id == "first"
+    # brakes to rest from the reference it was flying, then holds
+    w1 = ex.reference(snap(t=5.0))
+    w2 = ex.reference(snap(t=6.0))
+    assert np.allclose(w1.pos_enu_m[0], w2.pos_enu_m[0]) and np.allclose(w2.vel_enu_m_s, 0.0, atol=1e-9)
+    assert 0.0 < w2.pos_enu_m[0][0] < 2.0
+
+
+def test_that_estop_ends_the_mission_and_missions_are_accepted_again_on_the_ground(ex):
+    ex.submit(mission(Goto(pos_enu_m=(2.0, 0.0, 1.0))), snap())
+    ex.reference(snap(t=0.1))
+    ex.estop()
+    assert ex.status().state is MissionState.ABORTED
+    assert ex.events[-1].kind is EventKind.MISSION_ABORTED and "e-stop" in ex.events[-1].message
+    w = ex.reference(snap(t=0.2))
+    assert np.all(w.thrusts_n == 0.0)
+    assert not ex.submit(mission(Takeoff(altitude_m=1.0)), snap(t=0.3)).accepted
+    ex.reference(snap(t=2.0, pos=(0.3, 0.0, 0.0), on_ground=True))
+    assert ex.submit(mission(Takeoff(altitude_m=1.0)), snap(t=2.0, pos=(0.3, 0.0, 0.0), on_ground=True)).accepted
+
+
+def test_that_hold_here_finishes_the_segment_then_holds(ex):
+    ex.submit(mission(Goto(pos_enu_m=(1.0, 0.0, 1.0)), Goto(pos_enu_m=(1.0, 1.0, 1.0))), snap())
+    ex.reference(snap(t=0.0))
+    ex.hold_here(snap(t=0.5))
+    t, pos = 0.0, None
+    while ex.status().state is MissionState.RUNNING and t < 20:
+        t += 0.01
+        pos = ex.reference(snap(t=t, pos=(min(t / 3, 1.0), 0.0, 1.0))).pos_enu_m[0]
+    assert ex.status().state is MissionState.ABORTED
+    assert np.allclose(pos, [1.0, 0.0, 1.0], atol=1e-6)
+    assert [e.data.get("step_index") for e in ex.events if e.kind is EventKind.STEP_DONE] == []
+    assert "hold_here" in ex.events[-1].message
+
+
+def test_that_steps_report_done_with_data_and_progress_grows(ex):
+    ex.submit(mission(Morph(size_m=0.3), Hold(duration_s=0.5)), snap())
+    t, size, progress = 0.0, 0.414, []
+    while ex.status().state is MissionState.RUNNING or t == 0.0:
+        t += 0.01
+        ex.reference(snap(t=t, size=size))
+        size += (ex.size_target_m() - size) * 0.01 / 0.15  # a first-order servo
+        progress.append(ex.status().progress_frac)
+        assert t < 10
+    done = [e for e in ex.events if e.kind is EventKind.STEP_DONE]
+    assert [d.data["step"] for d in done] == ["morph", "hold"]
+    assert done[0].data["size_m"] == 0.3
+    assert ex.events[-1].kind is EventKind.MISSION_COMPLETED and ex.status().progress_frac == 1.0
+    assert all(b >= a for a, b in zip(progress, progress[1:]))
+
+
+def test_that_the_size_target_is_a_smooth_profile_within_the_servo_rate(ex):
+    ex.submit(mission(Morph(size_m=0.284)), snap())
+    sizes = []
+    for k in range(400):
+        ex.reference(snap(t=k * 0.01, size=sizes[-1] if sizes else 0.414))
+        sizes.append(ex.size_target_m())
+    rate = np.diff(sizes) / 0.01
+    assert sizes[-1] == pytest.approx(0.284, abs=1e-6)
+    assert np.abs(rate).max() <= ServoPlanModel().max_rate_m_s
+    assert np.abs(np.diff(rate)).max() < 0.01  # no steps in the rate
+
+
+@pytest.mark.parametrize("speed, approach, normal", [(1.0, 1.0, (1, 0, 0)), (2.0, 1.5, (0, 1, 0)),
+                                                     (0.4, 0.6, (0, 0, 1)), (0.5, 0.6, (0, 0, -1))])
+def test_that_the_gap_plan_reaches_the_pass_size_before_the_plane_at_constant_speed(speed, approach, normal):
+    servo = ServoPlanModel()
+    step = gap(normal_enu=normal, speed_m_s=speed, approach_m=approach, width_m=0.4, height_m=0.6)
+    c = np.array(step.centre_enu_m)
+    n = np.array(normal, float)
+    start = c - (approach + 1.0) * n
+    plan = plan_gap(step, start, 0.0, 0.414, 0.30, servo, ready_m=0.35, cruise_half_m=0.45, size_tol_m=0.003,
+                    transit_speed_m_s=1.0, a_max_m_s2=2.0, brake_a_m_s2=4.0, size_max_m=0.414)
+    t = np.arange(0.0, plan.trajectory.duration_s, 0.002)
+    f = plan.trajectory.sample(t)
+    along = (f.pos_enu_m - c) @ n
+    size = servo.predict(plan.size, 0.414, t)
+    before = (along > -0.3) & (along < 0.0)
+    assert size[before].max() <= 0.30 + 0.0015
+    cruise = np.abs(along) < 0.45
+    assert np.allclose(f.vel_enu_m_s[cruise] @ n, speed, rtol=1e-6)
+    assert np.allclose(np.linalg.norm(f.acc_enu_m_s2[cruise], axis=1), 0.0, atol=1e-6)
+    assert plan.size.sample(t[-1])[0] == pytest.approx(0.414)  # expanded after (the servo lags)
+    assert size[-1] > 0.405
+    assert size[(along > 0.0) & (along < 0.3)].max() <= 0.30 + 0.0015
+
+
+def test_that_submit_and_reference_can_run_on_different_threads():
+    e = MissionExecutor(MODEL, VehicleLimits(), Geofence(), lambda ev: None, "v1")
+    e.reference(snap())
+    errors, stop = [], threading.Event()
+
+    def loop():
+        t = 0.0
+        try:
+            while not stop.is_set():
+                t += 0.01
+                w = e.reference(snap(t=t))
+                assert np.all(np.isfinite(w.pos_enu_m))
+        except Exception as exc:  # noqa: BLE001
+            errors.append(exc)
+
+    th = threading.Thread(target=loop, daemon=True)
+    th.start()
+    try:
+        replies = []
+        for k in range(30):
+            replies.append(e.submit(mission(Hold(duration_s=0.05), mid=f"m{k}"), snap()))
+            e.abort("test")
+    finally:
+        stop.set()
+        th.join(timeout=5)
+    assert not th.is_alive() and not errors
+    assert any(r.accepted for r in replies)
+
+
+def test_that_missing_size_telemetry_still_gives_a_reference():
+    e = MissionExecutor(MODEL, VehicleLimits(), Geofence(), lambda ev: None, "v1")
+    s = snap(size=math.nan)
+    w = e.reference(s)
+    assert np.all(np.isfinite(w.thrusts_n)) and w.size_m[0] == pytest.approx(0.414)
+    assert e.size_target_m() == pytest.approx(0.414)

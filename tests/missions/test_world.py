@@ -1,0 +1,131 @@
+"""sim/world.py: geometry, clearance, capture and release, config files."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from onboard.errors import ConfigError
+from onboard.model import VehicleModel
+from sim.world import (
+    GapConfig, ObjectConfig, VehicleGeometry, World, WorldConfig, clearance_m, footprint_extents_m,
+    gap_panels, load_world, rim_boxes,
+)
+
+MODEL = VehicleModel.default()
+GEO = VehicleGeometry()
+
+
+def yaw_rot(deg: float) -> np.ndarray:
+    a = math.radians(deg)
+    return np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+
+
+def ring_clearance(gap: GapConfig, pos, size, yaw_deg=0.0) -> float:
+    return clearance_m(rim_boxes(pos, yaw_rot(yaw_deg), size, MODEL.rim_width_m, GEO), gap_panels(gap))
+
+
+SLOT = GapConfig(name="slot", centre_enu_m=(0.0, 0.0, 1.0), normal_enu=(1.0, 0.0, 0.0), width_m=0.40, height_m=0.60)
+FRAME = GapConfig(name="frame", centre_enu_m=(0.0, 0.0, 1.2), normal_enu=(0.0, 0.0, 1.0), width_m=0.40, height_m=0.40)
+
+
+def test_that_the_clearance_in_a_slot_is_half_the_width_left_over():
+    assert ring_clearance(SLOT, (0.0, 0.0, 1.0), 0.30) == pytest.approx(0.05, abs=5e-4)
+    assert ring_clearance(SLOT, (0.0, 0.03, 1.0), 0.30) == pytest.approx(0.02, abs=5e-4)
+    # yawed, passing: the smallest clearance comes when a corner, L/2 (cos + sin) out, is in the wall
+    expect = 0.20 - 0.15 * (math.cos(math.radians(10)) + math.sin(math.radians(10)))
+    sweep = min(ring_clearance(SLOT, (x, 0.0, 1.0), 0.30, 10.0) for x in np.arange(-0.25, 0.25, 0.005))
+    assert sweep == pytest.approx(expect, abs=1e-3)
+
+
+def test_that_the_l_size_ring_collides_with_a_0_40_m_slot_but_not_far_from_it():
+    assert ring_clearance(SLOT, (0.0, 0.0, 1.0), 0.414) == 0.0
+    assert ring_clearance(SLOT, (-0.30, 0.0, 1.0), 0.414) == pytest.approx(0.30 - 0.207 - 0.02, abs=5e-4)
+
+
+def test_that_a_flat_frame_is_cleared_at_s_size_and_hit_off_centre():
+    assert ring_clearance(FRAME, (0.0, 0.0, 1.2), 0.284) == pytest.approx(0.058, abs=5e-4)
+    assert ring_clearance(FRAME, (0.07, 0.0, 1.2), 0.284) == 0.0
+    # below the plate: the rim's top is 4 cm above the centre, the plate's bottom 2 cm below 1.2 m
+    assert ring_clearance(FRAME, (0.0, 0.0, 1.0), 0.414) == pytest.approx(0.14, abs=5e-4)
+
+
+def test_that_footprints_follow_the_shape_and_the_relative_yaw():
+    assert footprint_extents_m("box", (0.19, 0.12, 0.35), 0.0, 0.0) == pytest.approx((0.19, 0.12))
+    assert footprint_extents_m("box", (0.19, 0.12, 0.35), math.pi / 2, 0.0) == pytest.approx((0.12, 0.19))
+    assert footprint_extents_m("cylinder", (0.2, 0.2, 0.3), 0.7, 0.1) == pytest.approx((0.2, 0.2))
+    ex, ey = footprint_extents_m("ellipsoid", (0.2, 0.1, 0.4), 0.0, 0.1)
+    assert ex == pytest.approx(0.2 * math.sqrt(1 - 0.25)) and ey == pytest.approx(0.1 * math.sqrt(1 - 0.25))
+
+
+def _hovering_world(obj_z=1.0, ring_z=1.0, obj_xy=(0.0, 0.0)):
+    cfg = WorldConfig(schema_version=1, name="t", objects=[
+        ObjectConfig(name="box", object_id="express_box", pos_enu_m=(obj_xy[0], obj_xy[1], obj_z))])
+    world = World(cfg, MODEL)
+    plant = world.make_plant()
+    x = np.zeros(13)
+    x[2], x[6] = ring_z, 1.0
+    plant.reset_state(x)
+    return world, plant
+
+
+def _step(world, plant, seconds, climb_m_s=0.0):
+    """Step the world with the vehicle moved kinematically (level, optionally climbing)."""
+    x = plant.x.copy()
+    for _ in range(round(seconds / plant.config.dt_s)):
+        x[2] += climb_m_s * plant.config.dt_s
+        plant.reset_state(x)
+        plant.step()
+        world.step(plant)
+
+
+def test_that_contracting_around_the_box_captures_it_and_the_servo_stalls_at_its_footprint():
+    world, plant = _hovering_world()
+    box = world.object("box")
+    plant.set_size_target_m(0.284)
+    _step(world, plant, 3.0)
+    assert box.state == "held"
+    assert plant.size_m == pytest.approx(0.19 + 0.12, abs=1e-6)
+    assert plant.payload is not None and plant.payload.mass_kg == 0.20
+    assert plant.mass_kg == pytest.approx(1.865)
+    assert world.collisions == []
+    plant.set_size_target_m(0.414)
+    _step(world, plant, 3.0)
+    assert plant.payload is None and box.state == "resting"
+    assert box.pos_enu_m[2] == pytest.approx(0.35 / 2)  # on the floor
+
+
+def test_that_a_ring_below_the_box_closes_without_capturing_it():
+    world, plant = _hovering_world(obj_z=1.5, ring_z=1.0)
+    plant.set_size_target_m(0.284)
+    _step(world, plant, 2.5)
+    assert world.object("box").state == "placed" and plant.payload is None
+    assert plant.size_m == pytest.approx(0.284, abs=2e-3)
+
+
+def test_that_rising_into_an_object_outside_the_opening_is_a_collision():
+    world, plant = _hovering_world(obj_z=1.2, ring_z=0.95, obj_xy=(0.17, 0.0))
+    _step(world, plant, 1.0, climb_m_s=0.3)
+    assert any("box" in c.what for c in world.collisions)
+
+
+def test_that_the_paper_worlds_load_and_a_bad_field_is_named():
+    assert load_world("gap_horizontal").gaps[0].width_m == 0.40
+    assert load_world("hole_vertical").gaps[0].normal_enu == (0.0, 0.0, 1.0)
+    g = load_world("grasp_transport")
+    assert g.objects[0].object_id == "express_box" and g.areas[0].name == "unloading"
+
+
+def test_that_a_world_file_with_an_error_names_the_field(tmp_path):
+    p = tmp_path / "w.toml"
+    p.write_text('schema_version = 1\nname = "x"\n[[gaps]]\nname = "g"\ncentre_enu_m = [0, 0, 1]\n'
+                 'normal_enu = [1, 0, 0]\nwidth_m = "wide"\nheight_m = 0.5\n')
+    with pytest.raises(ConfigError, match=r"gaps\[0\]\.width_m"):
+        load_world(p)
+    p.write_text('schema_version = 2\nname = "x"\n')
+    with pytest.raises(ConfigError, match="schema_version"):
+        load_world(p)
+    p.write_text('schema_version = 1\nname = "x"\ncolour = "red"\n')
+    with pytest.raises(ConfigError, match="colour"):
+        load_world(p)
