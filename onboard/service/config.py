@@ -22,16 +22,13 @@ class _S(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 class MavlinkSection(_S):
-    url: str = "udpin:127.0.0.1:14540"          # pymavlink URL: udpin:/udpout:/udp: or a serial device
-    baud: int = 921600                          # for a serial URL
+    """The service's own MAVLink settings; every other key of ``[mavlink]`` is the link's
+    (:class:`onboard.mavlink.config.MavlinkLinkConfig`: url, baud, ids, timeouts, retries)."""
+
     offboard_mode: Literal["motors", "rates"] = "motors"
-    source_system: int = 1
-    source_component: int = 191                 # MAV_COMP_ID_ONBOARD_COMPUTER
-    target_system: int = 1
-    connect_timeout_s: PosFloat = 10.0
-    command_timeout_s: PosFloat = 1.5
-    signing_key_file: str | None = None         # file holding 64 hex chars; never logged
-    state_timeout_s: PosFloat = 0.1             # no state estimate for this long = state dropout
+    connect_timeout_s: PosFloat = 10.0           # wait this long for the autopilot at start
+    state_timeout_s: PosFloat = 0.1              # no state estimate for this long = state dropout
+    signing_key_file: str | None = None          # file holding 64 hex chars; never logged
 
 
 class ServoSection(_S):
@@ -49,6 +46,7 @@ class ControlSection(_S):
     rate_hz: PosFloat = 100.0
     stage_params: Literal["morph_aware", "frozen"] = "morph_aware"
     servo_sigma_s: PosFloat = 0.15              # first-order servo time constant for the prediction
+    servo_max_rate_m_s: PosFloat | None = 0.08  # size rate limit of the servo (DS3230 full speed)
     solver_cache_dir: str | None = None         # default ~/.cache/ringrotor/nmpc
 
 
@@ -70,7 +68,7 @@ class ServiceConfig(_S):
     schema_version: int
     vehicle_id: str = "rr1"
     vehicle_model: str | None = None            # vehicle TOML; default: the packaged one
-    mavlink: MavlinkSection = MavlinkSection()
+    mavlink: dict[str, Any] = {}                # see MavlinkSection + MavlinkLinkConfig
     servo: ServoSection = ServoSection()
     control: ControlSection = ControlSection()
     mission: MissionSection = MissionSection()
@@ -97,15 +95,34 @@ def service_config_from_dict(raw: dict, source: str = "<dict>") -> ServiceConfig
         cfg = msgspec.convert(raw, ServiceConfig)
     except msgspec.ValidationError as exc:
         raise ConfigError(f"{source}: {exc}") from exc
+    mavlink_service(cfg, source)  # validates both halves of [mavlink]
     if cfg.zenoh is not None:
         from onboard.comms.config import zenoh_config_from_table
 
         zenoh_config_from_table(cfg.zenoh, f"{source}: zenoh")
     if not 0.0 <= cfg.mission.low_battery_frac < 1.0:
         raise ConfigError(f"{source}: mission.low_battery_frac must be in [0, 1)")
-    if cfg.mavlink.signing_key_file is not None and not Path(cfg.mavlink.signing_key_file).is_file():
-        raise ConfigError(f"{source}: mavlink.signing_key_file {cfg.mavlink.signing_key_file!r} does not exist")
     return cfg
+
+
+_SERVICE_KEYS = set(MavlinkSection.__struct_fields__)
+
+
+def mavlink_service(cfg: ServiceConfig, source: str = "config"):
+    """Split ``[mavlink]`` into the service's section and the link's typed config."""
+    from onboard.mavlink.config import link_config_from_table
+
+    table = dict(cfg.mavlink)
+    own = {k: table.pop(k) for k in list(table) if k in _SERVICE_KEYS}
+    try:
+        section = msgspec.convert(own, MavlinkSection)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(f"{source}: mavlink: {exc}") from exc
+    if section.signing_key_file is not None:
+        if not Path(section.signing_key_file).is_file():
+            raise ConfigError(f"{source}: mavlink.signing_key_file {section.signing_key_file!r} does not exist")
+        table["signing_key_hex"] = read_signing_key(section.signing_key_file).hex()
+    return section, link_config_from_table(table, f"{source}: mavlink")
 
 
 def read_signing_key(path: str) -> bytes:

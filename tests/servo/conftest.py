@@ -10,6 +10,7 @@ import psutil
 import pytest
 
 from onboard.servo.link import ServoLink, ServoLinkConfig
+from onboard.servo.port import ServoPortAdapter
 from sim.servo_board import core_lib
 from sim.servo_board.board import SimavrServoBoard, open_board
 
@@ -29,11 +30,13 @@ def firmware_build() -> Path:
 def no_leaks():
     """Fail if the test leaves threads or child processes behind."""
     threads = set(threading.enumerate())
+    # Children alive before the test (e.g. multiprocessing's resource tracker) are not its leaks.
+    before = {p.pid for p in psutil.Process().children(recursive=True)}
     yield
     deadline = time.monotonic() + 2.0
     while time.monotonic() < deadline:
         extra = [t for t in threading.enumerate() if t not in threads and t.is_alive()]
-        children = psutil.Process().children(recursive=True)
+        children = [p for p in psutil.Process().children(recursive=True) if p.pid not in before]
         if not extra and not children:
             return
         time.sleep(0.05)
@@ -41,24 +44,42 @@ def no_leaks():
 
 
 @pytest.fixture(params=BOARD_KINDS)
-def board(request, firmware_build, no_leaks):
-    kind = request.param
-    if kind == "simavr" and not SimavrServoBoard.available():
+def board_kind(request, firmware_build) -> str:
+    if request.param == "simavr" and not SimavrServoBoard.available():
         pytest.skip("simavr host program not built (simavr missing)")
-    b = open_board(kind)
-    b.start()
-    try:
-        yield b
-    finally:
-        b.stop()
+    return request.param
 
 
 @pytest.fixture
-def make_link(board):
-    """Factory: open a link to the board with config overrides; closed at teardown."""
+def make_board(board_kind, no_leaks):
+    """Factory: start a board of the parametrised kind (open_board keywords); stopped at teardown."""
+    boards = []
+
+    def make(**kw):
+        b = open_board(board_kind, **kw)
+        boards.append(b)
+        return b.start()
+
+    try:
+        yield make
+    finally:
+        for b in boards:
+            b.stop()
+
+
+@pytest.fixture
+def board(make_board):
+    return make_board()
+
+
+@pytest.fixture
+def make_link(request, make_board):
+    """Factory: open a link (to ``board``, default: the ``board`` fixture) with config overrides;
+    closed at teardown, before the boards stop."""
     links = []
 
-    def make(**overrides) -> ServoLink:
+    def make(board=None, **overrides) -> ServoLink:
+        board = board or request.getfixturevalue("board")
         lk = ServoLink(ServoLinkConfig(board.pty_path, **overrides))
         links.append(lk)
         return lk.open(timeout_s=3.0)
@@ -68,6 +89,23 @@ def make_link(board):
     finally:
         for lk in links:
             lk.close()
+
+
+@pytest.fixture
+def make_port(make_link):
+    """Factory: a ServoPortAdapter over a new link to ``board``; closed at teardown."""
+    ports = []
+
+    def make(board=None, **link_overrides) -> ServoPortAdapter:
+        port = ServoPortAdapter(make_link(board, **link_overrides))
+        ports.append(port)
+        return port
+
+    try:
+        yield make
+    finally:
+        for port in ports:
+            port.close()
 
 
 @pytest.fixture

@@ -1,0 +1,70 @@
+"""The control loop's view of the autopilot (onboard.service.ports.AutopilotPort) over MavlinkLink."""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+
+import numpy as np
+
+from onboard.mavlink.link import MavlinkLink
+from onboard.mavlink.px4 import FlightMode, LandedState
+from onboard.service.ports import StateEstimate
+
+
+class AutopilotPortAdapter:
+    def __init__(self, link: MavlinkLink):
+        self.link = link
+
+    def latest_state(self) -> StateEstimate | None:
+        est = self.link.state_estimate()
+        if est is None:
+            return None
+        return StateEstimate(est.t_rx_s, est.pos_enu_m, est.vel_enu_m_s, est.quat_wxyz, est.rate_flu_rad_s)
+
+    def is_armed(self) -> bool:
+        return self.link.autopilot_status().armed
+
+    def is_offboard(self) -> bool:
+        return self.link.autopilot_status().mode is FlightMode.OFFBOARD
+
+    def on_ground(self) -> bool:
+        return self.link.autopilot_status().landed_state in (LandedState.ON_GROUND, LandedState.UNDEFINED)
+
+    def battery_remaining_frac(self) -> float:
+        value = self.link.autopilot_status().battery_remaining
+        return 1.0 if not math.isfinite(value) else float(value)
+
+    def arm(self, timeout_s: float) -> None:
+        self.link.arm(timeout_s)
+
+    def disarm(self, timeout_s: float) -> None:
+        self.link.disarm(timeout_s)
+
+    def kill(self, timeout_s: float) -> None:
+        self.link.kill(timeout_s)
+
+    def land(self, timeout_s: float) -> None:
+        self.link.land(timeout_s)
+
+    def set_offboard(self, timeout_s: float) -> None:
+        self.link.set_mode(FlightMode.OFFBOARD, timeout_s)
+        self.link.wait_mode(FlightMode.OFFBOARD, timeout_s)
+
+    def send_motor_commands(self, command: np.ndarray) -> None:
+        self.link.send_motor_commands(command)
+
+    def send_rate_setpoint(self, rate_flu_rad_s: np.ndarray, thrust_norm: float) -> None:
+        self.link.send_rate_setpoint(rate_flu_rad_s, thrust_norm)
+
+    def stats(self) -> dict:
+        s = asdict(self.link.stats())
+        s["state"] = self.link.state.value
+        status = self.link.autopilot_status()
+        s["mode"] = status.mode.name
+        s["armed"] = status.armed
+        if not math.isfinite(s["last_heard_age_s"]):
+            s["last_heard_age_s"] = None
+        return s
+
+    def close(self) -> None:
+        self.link.close()

@@ -1,0 +1,242 @@
+"""Wires the onboard service together: links, controllers, executor, Zenoh, flight log, loop."""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from onboard.errors import ConfigError, LinkError
+from onboard.model import VehicleModel
+from onboard.service.config import ServiceConfig, mavlink_service
+
+log = logging.getLogger(__name__)
+
+
+class Service:
+    def __init__(self, cfg: ServiceConfig, *, mavlink_url=None, servo_url=None, autostart=None, log_dir=None,
+                 progress=None, mission=None):
+        self.cfg = cfg
+        self.mavlink_section, link_cfg = mavlink_service(cfg)
+        if mavlink_url:
+            import msgspec
+
+            from onboard.mavlink.config import link_config_from_table
+
+            raw = msgspec.to_builtins(link_cfg)
+            raw["url"] = mavlink_url
+            link_cfg = link_config_from_table(raw, "--mavlink-url")
+        self.link_cfg = link_cfg
+        self.servo_url = servo_url or cfg.servo.url
+        self.autostart = autostart or cfg.mission.autostart
+        self.start_mission = mission
+        self.log_dir = log_dir or cfg.log.dir
+        self.progress = progress
+        self.model = VehicleModel.from_toml(cfg.vehicle_model) if cfg.vehicle_model else VehicleModel.default()
+        self.link = None
+        self.autopilot = None
+        self.servo = None
+        self.endpoint = None
+        self.flightlog = None
+        self.loop = None
+        self.executor = None
+        self._closed = False
+
+    # ---------------------------------------------------------------- open
+    def open(self) -> None:
+        from onboard.control.factory import make_controller
+        from onboard.control.nmpc.stage_params import StageParamProvider
+        from onboard.interface.limits import Geofence, VehicleLimits
+        from onboard.mavlink.link import MavlinkLink
+        from onboard.mavlink.port import AutopilotPortAdapter
+        from onboard.missions.executor import MissionExecutor, builtin_sequence
+        from onboard.service.flightlog import FlightLogWriter, default_log_path
+        from onboard.service.loop import ControlLoop
+
+        cfg = self.cfg
+        # Controllers first: a missing solver cache compiles here (with progress), before any link.
+        controller = make_controller(cfg.control.controller, self.model, cache_dir=cfg.control.solver_cache_dir,
+                                     progress=self.progress)
+        fallback = make_controller(cfg.control.fallback, self.model)
+        stage = StageParamProvider(self.model, mode=cfg.control.stage_params, servo_sigma_s=cfg.control.servo_sigma_s,
+                                   servo_max_rate_m_s=cfg.control.servo_max_rate_m_s)
+        if cfg.log.enabled:
+            path = default_log_path(self.log_dir)
+            self.flightlog = FlightLogWriter(path)
+            log.info("flight log: %s", path)
+        geofence = Geofence(tuple(cfg.mission.geofence_min_enu_m), tuple(cfg.mission.geofence_max_enu_m))
+        self.executor = MissionExecutor(self.model, VehicleLimits(), geofence, self._on_event, cfg.vehicle_id)
+        self.link = MavlinkLink(self.link_cfg)
+        self.link.open()
+        self.link.wait_connected(self.mavlink_section.connect_timeout_s)
+        self.autopilot = AutopilotPortAdapter(self.link)
+        if cfg.servo.enabled:
+            from onboard.servo.port import open_servo_port
+
+            import msgspec
+
+            self.servo = open_servo_port(msgspec.structs.replace(cfg.servo, url=self.servo_url))
+        self.loop = ControlLoop(
+            model=self.model, controller=controller, fallback=fallback, stage_params=stage, executor=self.executor,
+            autopilot=self.autopilot, servo=self.servo, offboard_mode=self.mavlink_section.offboard_mode,
+            rate_hz=cfg.control.rate_hz, state_timeout_s=self.mavlink_section.state_timeout_s,
+            command_timeout_s=self.link_cfg.command_timeout_s * (self.link_cfg.command_retries + 1),
+            low_battery_frac=cfg.mission.low_battery_frac, flightlog=self.flightlog,
+            telemetry=self._telemetry if cfg.zenoh is not None else None,
+            telemetry_rate_hz=cfg.mission.telemetry_rate_hz, servo_keepalive_hz=cfg.servo.keepalive_hz)
+        if cfg.zenoh is not None:
+            self._open_zenoh()
+        if self.start_mission is not None:
+            self._submit_when_ready(self.start_mission)
+        elif self.autostart == "builtin":
+            self._submit_when_ready(builtin_sequence())
+
+    def _open_zenoh(self) -> None:
+        from onboard.comms.config import zenoh_config_from_table
+        from onboard.comms.vehicle import VehicleEndpoint
+
+        zcfg = zenoh_config_from_table(self.cfg.zenoh, "zenoh")
+        self.endpoint = VehicleEndpoint(
+            self.cfg.vehicle_id, zcfg, on_mission=self._on_mission, on_estop=lambda msg: self.loop.estop(msg.reason),
+            validator=lambda mission: [],  # the executor validates against the live state
+            on_gs_lost=lambda status: self._on_gs_lost(), gs_loss_timeout_s=self.cfg.mission.gs_loss_timeout_s)
+
+    def describe(self) -> str:
+        return (f"mavlink {self.link_cfg.url}, servo {self.servo_url if self.servo else 'off'}, "
+                f"controller {self.cfg.control.controller} (fallback {self.cfg.control.fallback}), "
+                f"offboard {self.mavlink_section.offboard_mode}, zenoh {'on' if self.endpoint else 'off'}")
+
+    # ------------------------------------------------------------- callbacks
+    def _on_event(self, event) -> None:
+        if self.flightlog is not None:
+            self.flightlog.log("/mission", time.monotonic(), {"kind": event.kind.value, "message": event.message,
+                                                              "mission_id": event.mission_id or ""})
+        if self.endpoint is not None:
+            try:
+                self.endpoint.publish_event(event.kind, event.message, event.mission_id, data=event.data)
+            except Exception as exc:  # noqa: BLE001 - telemetry must not stop the vehicle
+                log.warning("event not published: %s", exc)
+
+    def _snapshot(self):
+        loop = self.loop
+        est = self.autopilot.latest_state()
+        if est is None:
+            raise LinkError("no state estimate from the autopilot yet")
+        return loop._snapshot(time.monotonic(), est)
+
+    def _on_mission(self, mission):
+        from onboard.interface.schemas import MissionReply
+
+        try:
+            snap = self._snapshot()
+        except LinkError as exc:
+            return MissionReply(accepted=False, mission_id=mission.mission_id, reasons=[str(exc)],
+                                vehicle_id=self.cfg.vehicle_id)
+        return self.executor.submit(mission, snap)
+
+    def _on_gs_lost(self) -> None:
+        log.warning("ground station lost: finishing the segment, then holding")
+        self.executor.hold_here()
+
+    def _submit_when_ready(self, mission, timeout_s: float = 10.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while self.autopilot.latest_state() is None or (self.servo is not None and not self.servo.available()):
+            if time.monotonic() > deadline:
+                missing = "state estimate" if self.autopilot.latest_state() is None else "servo board"
+                raise LinkError(f"no {missing} within {timeout_s} s: cannot start mission {mission.mission_id!r}")
+            time.sleep(0.02)
+        reply = self.executor.submit(mission, self._snapshot())
+        if not reply.accepted:
+            raise ConfigError(f"mission {mission.mission_id!r} rejected: {'; '.join(reply.reasons)}")
+
+    def _telemetry(self, loop, snap) -> None:
+        from onboard.interface.schemas import (
+            BatteryState, LinkStatus, PayloadState, Pose, SolverStats, Telemetry,
+        )
+
+        out = loop.last_output
+        payload = self.executor.payload()
+        est = self.executor.estimate()
+        status = self.link.autopilot_status()
+        mav = self.link.stats()
+        servo_stats = self.servo.stats() if self.servo is not None else {}
+        tel = Telemetry(
+            vehicle_id=self.cfg.vehicle_id, t_s=snap.t_s,
+            pose=Pose(tuple(map(float, snap.pos_enu_m)), tuple(map(float, snap.quat_wxyz))),
+            vel_enu_m_s=tuple(map(float, snap.vel_enu_m_s)), size_m=float(snap.size_m),
+            size_target_m=float(self.executor.size_target_m()),
+            payload=PayloadState(attached=payload is not None, mass_kg=float(payload.mass_kg) if payload else 0.0,
+                                 mass_estimate_kg=float(est.payload_mass_kg) if est is not None else None),
+            thrusts_n=tuple(map(float, out.thrusts_n)) if out is not None else (0.0, 0.0, 0.0, 0.0),
+            battery=BatteryState(voltage_v=float(status.battery_voltage_v), remaining_frac=float(status.battery_remaining)),
+            mission=self.executor.status(),
+            mavlink=LinkStatus(state=self.link.state.value, rx=mav.rx_messages, tx=mav.tx_messages,
+                               errors=mav.bad_crc + mav.signing_rejected),
+            servo=LinkStatus(state=str(servo_stats.get("state", "off")), rx=int(servo_stats.get("rx_frames", 0)),
+                             tx=int(servo_stats.get("tx_frames", 0)), errors=int(servo_stats.get("crc_errors", 0)),
+                             reconnects=int(servo_stats.get("reconnects", 0))),
+            solver=SolverStats(controller=loop.active_controller, status=out.status.value if out else "",
+                               solve_ms=float(out.solve_ms) if out else 0.0),
+        )
+        try:
+            self.endpoint.publish_telemetry(tel)
+        except Exception as exc:  # noqa: BLE001
+            log.debug("telemetry not published: %s", exc)
+
+    # ------------------------------------------------------------------ run
+    def run(self, duration_s: float | None = None, exit_when_done: bool = False) -> None:
+        if exit_when_done:
+            from onboard.service.loop import FlightPhase
+
+            def done() -> bool:
+                ended = self.mission_state() in ("completed", "failed", "aborted")
+                return ended and self.loop.phase in (FlightPhase.IDLE, FlightPhase.KILLED) \
+                    and not self.autopilot.is_armed()
+            self.loop.stop_when = done
+        self.loop.run(duration_s)
+
+    def mission_state(self) -> str | None:
+        return self.executor.status().state.value if self.executor is not None else None
+
+    def stop(self) -> None:
+        if self.loop is not None:
+            self.loop.stop()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for name in ("endpoint", "servo", "link"):
+            obj = getattr(self, name)
+            if obj is not None:
+                try:
+                    obj.close()
+                except Exception as exc:  # noqa: BLE001 - close the rest regardless
+                    log.error("closing %s: %s", name, exc)
+        if self.flightlog is not None:
+            self.flightlog.close()
+
+    def write_status(self, path: str) -> None:
+        loop = self.loop
+        if loop is None:
+            return
+        st = loop.stats
+
+        def pct(values, q):
+            return float(np.percentile(values, q)) if values else None
+
+        data = {
+            "steps": st.steps, "deadline_misses": st.deadline_misses, "fallback_steps": st.fallback_steps,
+            "state_dropouts": st.state_dropouts, "phase": loop.phase.value,
+            "step_ms": {"median": pct(st.step_ms, 50), "p99": pct(st.step_ms, 99), "max": max(st.step_ms, default=None)},
+            "period_ms": {"median": pct(st.period_ms, 50), "p99": pct(st.period_ms, 99),
+                          "std": float(np.std(st.period_ms)) if st.period_ms else None},
+            "latency_ms": {"median": pct(st.latency_ms, 50), "p99": pct(st.latency_ms, 99)},
+            "events": [{"t_s": t, "kind": k, "message": m} for t, k, m in loop.events],
+            "mission": self.executor.status().state.value if self.executor else None,
+            "flightlog": str(self.flightlog.path) if self.flightlog is not None and hasattr(self.flightlog, "path") else None,
+        }
+        Path(path).write_text(json.dumps(data, indent=1, default=lambda o: None if isinstance(o, float) and not math.isfinite(o) else str(o)))

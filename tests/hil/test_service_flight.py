@@ -1,0 +1,79 @@
+"""The onboard service flies the simulated vehicle: separate processes, real UDP, a real pty.
+
+The sim vehicle runs the servo board (the real firmware under simavr where installed); the
+onboard service runs unchanged, with the NMPC, from its config file.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+
+import numpy as np
+import pytest
+
+from .conftest import to_toml, wait_until
+
+pytestmark = pytest.mark.hil
+
+CHANNELS = ("/state", "/reference", "/commands", "/thrusts", "/size", "/solver", "/links", "/events",
+            "/payload", "/mission")
+
+
+def _board_kind() -> str:
+    return "simavr" if shutil.which("simavr") or _has_simavr_host() else "shared-lib"
+
+
+def _has_simavr_host() -> bool:
+    from pathlib import Path
+
+    return (Path(__file__).resolve().parents[2] / "firmware_servo/build/simavr_host").exists()
+
+
+def fly(sim_vehicle, processes, tmp_path, *, mission: str | None = None, offboard_mode: str = "motors",
+        board: str | None = None, extra_sim: dict | None = None, timeout_s: float = 120.0):
+    """Start the sim and the onboard service; fly ``mission`` (default: the built-in sequence)."""
+    board = board or _board_kind()
+    sim = sim_vehicle({"sim": {"servo_board": board, **(extra_sim or {})}})
+    st = sim.wait_status(lambda s: s.get("servo_pty"), 20.0, "the servo board pty")
+    cfg = {
+        "schema_version": 1, "vehicle_id": "rr-test",
+        "mavlink": {"url": sim.onboard_url, "offboard_mode": offboard_mode, "connect_timeout_s": 10.0},
+        "servo": {"url": st["servo_pty"]},
+        "log": {"dir": str(tmp_path / "logs")},
+    }
+    cfg_path = tmp_path / "onboard.toml"
+    cfg_path.write_text(to_toml(cfg))
+    status = tmp_path / "service_status.json"
+    argv = [sys.executable, "-m", "onboard.cli", "-v", "run", "--config", str(cfg_path), "--exit-when-done",
+            "--status-file", str(status), "--duration-s", str(timeout_s)]
+    argv += ["--mission", mission] if mission else ["--autostart", "builtin"]
+    svc = processes("onboard", argv)
+    wait_until(lambda: not svc.alive(), timeout_s + 30, "the onboard service to finish its mission", period_s=0.2)
+    assert svc.proc.returncode == 0, svc.output()[-3000:]
+    return sim, json.loads(status.read_text()), sorted((tmp_path / "logs").glob("*.mcap"))[-1]
+
+
+def test_that_the_onboard_service_flies_the_builtin_sequence_in_hil(sim_vehicle, processes, tmp_path):
+    from onboard.service.flightlog import read_flight_log
+
+    sim, status, log_path = fly(sim_vehicle, processes, tmp_path)
+    assert status["mission"] == "completed"
+    final = sim.status()
+    assert not final["crashed"]
+    assert final["on_ground"] and not final["armed"]
+    log = read_flight_log(log_path)
+    for channel in CHANNELS:
+        assert len(log[channel]) > 0, channel
+    # tracking while flying (phase "flying" in /commands), incl. the 8-figure at 1.5 m/s
+    flying = np.array([m.get("phase") == "flying" for m in log["/commands"].messages])
+    state, ref = log["/state"].array("pos_enu_m"), log["/reference"].array("pos_enu_m")
+    assert len(state) == len(ref) == len(flying)
+    err = np.linalg.norm(state - ref, axis=1)[flying]
+    assert flying.sum() > 2000  # > 20 s of flight at 100 Hz
+    assert np.mean(err) < 0.03 and np.max(err) < 0.15, (np.mean(err), np.max(err))
+    # it really morphed L -> S -> L and flew the figure
+    size = log["/size"].array("size_m")
+    assert size.min() < 0.29 and size.max() > 0.41
+    assert np.ptp(state[:, 0]) > 2.5
+    assert status["fallback_steps"] == 0
