@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 # Debian packages: the AVR toolchain, Arduino core and simavr for the servo firmware.
-APT_PKGS := gcc-avr avr-libc binutils-avr arduino-core-avr simavr libsimavr-dev libsimavrparts1 avrdude gcc make
+APT_PKGS := gcc-avr avr-libc binutils-avr arduino-core-avr simavr libsimavr-dev libsimavrparts1 avrdude gcc make openssl
 STAMP := $(VENV)/.stamp-$(shell cat pyproject.toml | sha1sum | cut -c1-12)
 APT_STAMP := .cache/apt-$(shell echo $(APT_PKGS) | sha1sum | cut -c1-12)
 PYTEST_ARGS ?=

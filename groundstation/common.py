@@ -7,6 +7,7 @@ other sections are ignored, so the vehicle's own config file works too.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,20 +17,45 @@ import msgspec
 from onboard.comms.config import ZenohConfig, zenoh_config_from_table
 from onboard.comms.station import GroundStation
 from onboard.errors import ConfigError
+from onboard.interface import keys
 from onboard.interface.limits import Geofence, VehicleLimits
 from onboard.interface.missionfile import load_limits, read_toml
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
-def positive_float(text: str) -> float:
+def finite_float(text: str) -> float:
+    """argparse type: a finite number (no nan, no inf)."""
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0 or value == float("inf"):
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    value = finite_float(text)
+    if not value > 0:
         raise argparse.ArgumentTypeError(f"must be a positive number: {text!r}")
     return value
+
+
+def fraction(text: str) -> float:
+    """argparse type: a number in [0, 1]."""
+    value = finite_float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1]: {text!r}")
+    return value
+
+
+def vehicle_id(text: str) -> str:
+    """argparse type: a vehicle id (one key chunk)."""
+    try:
+        return keys.check_vehicle_id(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def add_config_option(p: argparse.ArgumentParser) -> None:
@@ -44,6 +70,8 @@ def add_common(p: argparse.ArgumentParser, timeout_s: float = 2.0) -> None:
     add_config_option(p)
     p.add_argument("--timeout-s", type=positive_float, default=timeout_s,
                    help=f"timeout of each network operation (default {timeout_s:g} s)")
+    p.add_argument("--gs-name", metavar="NAME", help="this ground station's name (its liveliness "
+                   "token; default: the zenoh user, else the mTLS certificate's common name)")
 
 
 @dataclass(frozen=True)
@@ -75,7 +103,7 @@ def settings(args: argparse.Namespace) -> Settings:
 def open_station(args: argparse.Namespace) -> GroundStation:
     """A GroundStation per the options; SIGTERM then unwinds like Ctrl-C (sessions close)."""
     install_sigterm()
-    return GroundStation(settings(args).zenoh)
+    return GroundStation(settings(args).zenoh, getattr(args, "gs_name", None))
 
 
 def _raise_interrupt(*_):

@@ -10,7 +10,7 @@ from groundstation import common
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("vehicle", nargs="?", help="vehicle id (default: ALL vehicles)")
+    p.add_argument("vehicle", type=common.vehicle_id, nargs="?", help="vehicle id (default: ALL vehicles)")
     p.add_argument("--reason", default="operator e-stop")
     common.add_common(p)
 

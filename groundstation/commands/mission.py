@@ -1,7 +1,8 @@
 """``mission run VEHICLE FILE`` and ``mission check FILE``.
 
-Exit codes: 0 success (or a valid file); 1 the mission failed, was aborted or rejected (or the
-file is invalid); 2 bad input or a link failure (one-line error).
+Exit codes: 0 success (or a valid file); 1 the mission failed, was aborted or rejected (or
+``check`` found it invalid); 2 bad input (unreadable, not TOML, malformed, non-finite numbers,
+too many steps or too large: ``run`` does not send it) or a link failure (one-line error).
 """
 from __future__ import annotations
 
@@ -11,16 +12,16 @@ from pathlib import Path
 from groundstation import common
 from groundstation.follow import send_and_follow
 from groundstation.ui import MissionProgress
-from onboard.errors import MissionRejected
+from onboard.errors import ConfigError, MissionRejected
 from onboard.interface.missionfile import load_mission_file
 from onboard.interface.schemas import EventKind
-from onboard.interface.validation import MissionContext, check_mission
+from onboard.interface.validation import MissionContext, check_mission, input_errors
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.prog.split()[-1]
     if sub == "run":
-        p.add_argument("vehicle", help="vehicle id")
+        p.add_argument("vehicle", type=common.vehicle_id, help="vehicle id")
         p.add_argument("file", type=Path, help="mission TOML file")
         common.add_common(p)
         p.add_argument("--finish-timeout-s", type=common.positive_float, default=None,
@@ -29,9 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     else:
         p.add_argument("file", type=Path, help="mission TOML file")
         common.add_config_option(p)
-        p.add_argument("--start-enu-m", type=float, nargs=3, default=(0.0, 0.0, 0.0),
+        p.add_argument("--start-enu-m", type=common.finite_float, nargs=3, default=(0.0, 0.0, 0.0),
                        metavar=("X", "Y", "Z"), help="where the mission starts (default origin)")
-        p.add_argument("--battery-frac", type=float, default=1.0,
+        p.add_argument("--battery-frac", type=common.fraction, default=1.0,
                        help="battery remaining at the start, 0..1 (default 1)")
 
 
@@ -71,9 +72,10 @@ def _check(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     cfg = common.settings(args)
     mission, reasons = _load(args.file)
-    if mission is None:
-        _print_reasons(f"{args.file}: malformed mission, not sent", reasons)
-        return 2
+    if mission is not None:
+        reasons = input_errors(mission, cfg.limits)
+    if reasons:  # nothing a vehicle's state could make valid: bad input
+        raise ConfigError(f"{args.file}: not sent: {'; '.join(reasons)}")
     _, est = check_mission(mission, cfg.limits, cfg.geofence)
     finish_s = None if args.no_follow else (args.finish_timeout_s or 2 * est.duration_s + 30.0)
     with common.open_station(args) as gs, MissionProgress(mission) as ui:

@@ -14,17 +14,17 @@ from onboard.interface.schemas import Abort, EventKind, Grasp, Mission, Morph, R
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     command = p.prog.split()[-1]
-    p.add_argument("vehicle", help="vehicle id")
+    p.add_argument("vehicle", type=common.vehicle_id, help="vehicle id")
     if command == "morph":
-        p.add_argument("size_m", type=float, metavar="SIZE", help="size in m (0.284 .. 0.414)")
+        p.add_argument("size_m", type=common.finite_float, metavar="SIZE", help="size in m (0.284 .. 0.414)")
     elif command == "grasp":
-        p.add_argument("--at", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"),
+        p.add_argument("--at", type=common.finite_float, nargs=3, required=True, metavar=("X", "Y", "Z"),
                        help="the object's COG, ENU m")
         p.add_argument("--object", dest="object_id", help="catalogue id (e.g. express_box)")
-        p.add_argument("--dimensions-m", type=float, nargs=3, metavar=("DX", "DY", "DZ"))
-        p.add_argument("--mass-kg", type=float)
-        p.add_argument("--inertia-kg-m2", type=float, nargs=3, metavar=("JXX", "JYY", "JZZ"))
-        p.add_argument("--release-at", type=float, nargs=3, metavar=("X", "Y", "Z"),
+        p.add_argument("--dimensions-m", type=common.finite_float, nargs=3, metavar=("DX", "DY", "DZ"))
+        p.add_argument("--mass-kg", type=common.finite_float)
+        p.add_argument("--inertia-kg-m2", type=common.finite_float, nargs=3, metavar=("JXX", "JYY", "JZZ"))
+        p.add_argument("--release-at", type=common.finite_float, nargs=3, metavar=("X", "Y", "Z"),
                        help="then release the object there")
     common.add_common(p)
     if command != "abort":

@@ -15,7 +15,7 @@ from onboard.interface.schemas import Event, Telemetry
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("vehicle", nargs="?", help="vehicle id (default: all)")
+    p.add_argument("vehicle", type=common.vehicle_id, nargs="?", help="vehicle id (default: all)")
     common.add_common(p)
     p.add_argument("--once", action="store_true",
                    help="print one snapshot after the first telemetry (within --timeout-s) and exit")

@@ -76,15 +76,49 @@ class Fleet:
         self._sub.undeclare()
 
 
-class GroundStation:
-    """A Zenoh session for the operator's tools. Use as a context manager."""
+DEFAULT_GS_NAME = "ringrotor-gs"
+MAX_STREAM_BYTES = 64 * 1024  # telemetry and events larger than this are dropped undecoded
 
-    def __init__(self, config: ZenohConfig, name: str = "ringrotor-gs"):
-        self.name = name
-        self.session = open_session(config)
+
+def default_name(config: ZenohConfig) -> str:
+    """The user name, else the mTLS certificate's common name, else ``ringrotor-gs``."""
+    if config.user:
+        return config.user
+    if config.tls is not None and config.tls.enable_mtls and config.tls.connect_certificate:
+        from onboard.comms.certs import common_name
+
+        return common_name(config.tls.connect_certificate) or DEFAULT_GS_NAME
+    return DEFAULT_GS_NAME
+
+
+class GroundStation:
+    """A Zenoh session for the operator's tools. Use as a context manager.
+
+    While open it holds the liveliness token ``ringrotor/gs/<name>``: vehicles watch it to
+    detect the loss of their ground station. ``name`` defaults to the zenoh user name, else the
+    common name of the mTLS certificate: the names access control knows it by.
+    Undecodable or oversized telemetry/events are dropped and counted in :attr:`dropped`.
+    """
+
+    def __init__(self, config: ZenohConfig, name: str | None = None,
+                 max_message_bytes: int = MAX_STREAM_BYTES):
+        self.name = keys.check_gs_name(name or default_name(config))
+        self._max_bytes = max_message_bytes
         self._subs: list = []
         self._fleet: Fleet | None = None
-        self.decode_errors = 0
+        self._drop_lock = threading.Lock()
+        self.dropped = {"telemetry": 0, "events": 0}
+        self.session = open_session(config)
+        try:
+            self._token = self.session.liveliness().declare_token(keys.gs_alive(self.name))
+        except BaseException:
+            self.session.close()
+            raise
+
+    @property
+    def decode_errors(self) -> int:
+        with self._drop_lock:
+            return sum(self.dropped.values())
 
     # ------------------------------------------------------------------ fleet
     def vehicles(self, timeout_s: float = 1.0) -> list[str]:
@@ -104,13 +138,16 @@ class GroundStation:
         return self._fleet
 
     # ------------------------------------------------------------------ streams
-    def _subscribe(self, key: str, cls, callback) -> None:
+    def _subscribe(self, key: str, cls, callback, counter: str) -> None:
         def cb(sample):
             try:
-                msg = decode(sample.payload.to_bytes(), cls)
+                msg = decode(sample.payload.to_bytes(), cls, self._max_bytes)
             except ProtocolError as exc:
-                self.decode_errors += 1
-                log.warning("%s: %s", sample.key_expr, exc)
+                with self._drop_lock:
+                    self.dropped[counter] += 1
+                    n = self.dropped[counter]
+                if n & (n - 1) == 0:  # 1st, 2nd, 4th, 8th...: a flood must not flood the log
+                    log.warning("%s: dropped (%d so far): %s", sample.key_expr, n, exc)
                 return
             callback(msg)
 
@@ -118,10 +155,10 @@ class GroundStation:
 
     def subscribe_telemetry(self, vehicle_id: str | None, callback: Callable[[Telemetry], None]):
         """Telemetry of one vehicle, or of all when ``vehicle_id`` is None."""
-        self._subscribe(keys.telemetry(vehicle_id or "*"), Telemetry, callback)
+        self._subscribe(keys.telemetry(vehicle_id or "*"), Telemetry, callback, "telemetry")
 
     def subscribe_events(self, vehicle_id: str | None, callback: Callable[[Event], None]):
-        self._subscribe(keys.events(vehicle_id or "*"), Event, callback)
+        self._subscribe(keys.events(vehicle_id or "*"), Event, callback, "events")
 
     # ------------------------------------------------------------------ missions
     def send_mission(self, vehicle_id: str, mission: Mission, timeout_s: float = 2.0) -> MissionReply:
@@ -158,10 +195,10 @@ class GroundStation:
             priority=zenoh.Priority.REAL_TIME, express=True, reliability=zenoh.Reliability.RELIABLE)
         try:
             deadline = time.monotonic() + wait_match_s
-            while not pub.matching_status and time.monotonic() < deadline:
+            while not pub.matching_status.matching and time.monotonic() < deadline:
                 time.sleep(0.005)
             pub.put(encode(EStop(reason=reason, sender=self.name)))
-            return pub.matching_status
+            return pub.matching_status.matching
         finally:
             pub.undeclare()
 
@@ -201,8 +238,8 @@ class GroundStation:
             return
         if self._fleet is not None:
             self._fleet.close()
-        for sub in self._subs:
-            sub.undeclare()
+        for entity in (*self._subs, self._token):
+            entity.undeclare()
         self.session.close()
 
     def __enter__(self) -> "GroundStation":

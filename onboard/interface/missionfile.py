@@ -10,14 +10,24 @@ from onboard.interface.limits import Geofence, VehicleLimits, from_table
 from onboard.interface.schemas import Mission, from_builtins
 
 
-def read_toml(path: Path | str) -> dict[str, Any]:
-    """Parse a TOML file; :class:`ConfigError` (one line) when unreadable or not TOML."""
+MAX_TOML_BYTES = 1024 * 1024  # a mission or config file is a few kB; refuse absurd ones unread
+
+
+def read_toml(path: Path | str, max_bytes: int = MAX_TOML_BYTES) -> dict[str, Any]:
+    """Parse a TOML file; :class:`ConfigError` (one line) when unreadable, larger than
+    ``max_bytes``, or not TOML."""
     try:
-        return tomllib.loads(Path(path).read_text())
+        with open(path, "rb") as f:
+            raw = f.read(max_bytes + 1)
+        if len(raw) > max_bytes:
+            raise ConfigError(f"{path}: larger than {max_bytes} bytes: not a mission or config file")
+        return tomllib.loads(raw.decode())
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+        raise ConfigError(f"{path}: not valid TOML: {' '.join(str(exc).split())}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML: nested too deeply") from None
 
 
 def load_mission_file(path: Path | str) -> Mission:

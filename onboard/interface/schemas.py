@@ -15,6 +15,7 @@ import msgspec
 from onboard.errors import ProtocolError
 
 SCHEMA_VERSION = 1
+MAX_MISSION_BYTES = 64 * 1024  # a larger mission payload is rejected before it is decoded
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -109,14 +110,33 @@ TERMINAL_EVENTS = frozenset(
 )
 
 
+Scalar = str | int | float | bool | None
+#: A value in Event.data: a scalar or a flat list of scalars (bounded nesting: decoding a
+#: message never recurses deeper than its schema).
+EventValue = Scalar | list[Scalar]
+
+
 class Event(_Strict):
     vehicle_id: str
     kind: EventKind
     t_s: float
     message: str = ""
     mission_id: str | None = None
-    data: dict[str, Any] = {}
+    data: dict[str, EventValue] = {}
     schema_version: int = SCHEMA_VERSION
+
+
+def event_data(data: dict[str, Any] | None) -> dict[str, EventValue]:
+    """``data`` made fit for an Event: anything but scalars and flat lists becomes its str()."""
+    def fit(v):
+        if v is None or isinstance(v, (str, int, float, bool)):
+            return v
+        if isinstance(v, (list, tuple)) and all(x is None or isinstance(x, (str, int, float, bool))
+                                                for x in v):
+            return list(v)
+        return str(v)
+
+    return {str(k): fit(v) for k, v in (data or {}).items()}
 
 
 # ----------------------------------------------------------------------------- missions
@@ -234,12 +254,17 @@ class EStop(_Strict):
 T = TypeVar("T")
 
 
-class _Versioned(msgspec.Struct):
-    schema_version: int
+def _bounded(depth: int):
+    """Any msgpack value nested at most ``depth`` levels (a deeper one fails validation at
+    once, whatever the interpreter's stack depth: msgspec would otherwise recurse into it)."""
+    t: Any = Scalar
+    for _ in range(depth):
+        t = Scalar | list[t] | dict[str, t]
+    return t
 
 
 _ENCODER = msgspec.msgpack.Encoder()
-_VERSION_DECODER = msgspec.msgpack.Decoder(_Versioned)
+_PROBE = msgspec.msgpack.Decoder(dict[str, _bounded(8)])
 _DECODERS: dict[type, msgspec.msgpack.Decoder] = {}
 
 
@@ -248,34 +273,70 @@ def encode(msg: msgspec.Struct) -> bytes:
     return _ENCODER.encode(msg)
 
 
-def _check_version(version: int) -> None:
+def _check_version(version: Any) -> None:
     if version != SCHEMA_VERSION:
-        raise ProtocolError(
-            f"unsupported schema_version {version} (this build speaks {SCHEMA_VERSION})"
-        )
+        raise ProtocolError(one_line(
+            f"unsupported schema_version {version!r} (this build speaks {SCHEMA_VERSION})"))
 
 
-def decode(data: bytes | memoryview, cls: type[T]) -> T:
-    """Decode and validate msgpack bytes; :class:`ProtocolError` with the reason otherwise."""
+MAX_REASON_CHARS = 300
+
+
+def one_line(text: str, max_chars: int = MAX_REASON_CHARS) -> str:
+    """``text`` safe to show as one line: control characters escaped, clipped to max_chars."""
+    text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
+    return text if len(text) <= max_chars else text[:max_chars - 1] + "…"
+
+
+def _version_gate(doc: Any, cls: type) -> None:
+    """``schema_version`` is required, and checked before any other field is looked at."""
+    if not isinstance(doc, dict):
+        return  # not a plain map: the typed decoder says why
+    if "schema_version" not in doc:
+        raise ProtocolError(f"malformed {cls.__name__}: Object missing required field "
+                            f"`schema_version`")
+    _check_version(doc["schema_version"])
+
+
+def _malformed(cls: type, exc: Exception) -> ProtocolError:
+    return ProtocolError(one_line(f"malformed {cls.__name__}: {exc}"))
+
+
+def decode(data: bytes | memoryview, cls: type[T], max_bytes: int | None = None) -> T:
+    """Decode and validate msgpack bytes; :class:`ProtocolError` with the reason otherwise.
+
+    ``max_bytes``: a longer payload is rejected before any decoding. The version is checked
+    first, and the result never depends on the caller's stack depth: nesting deeper than any
+    schema fails validation at once (msgspec would otherwise recurse into it).
+    """
+    if max_bytes is not None and len(data) > max_bytes:
+        raise ProtocolError(f"{cls.__name__} payload of {len(data)} bytes exceeds the "
+                            f"{max_bytes}-byte limit")
+    dec = _DECODERS.get(cls)
+    if dec is None:
+        dec = _DECODERS[cls] = msgspec.msgpack.Decoder(cls)
     try:
-        _check_version(_VERSION_DECODER.decode(data).schema_version)
-        dec = _DECODERS.get(cls)
-        if dec is None:
-            dec = _DECODERS[cls] = msgspec.msgpack.Decoder(cls)
-        return dec.decode(data)
+        try:
+            doc = _PROBE.decode(data)
+        except msgspec.DecodeError:
+            doc = None
+        _version_gate(doc, cls)
+        msg = dec.decode(data)
     except msgspec.DecodeError as exc:  # ValidationError is a DecodeError
-        raise ProtocolError(f"malformed {cls.__name__}: {exc}") from None
+        raise _malformed(cls, exc) from None
+    _check_version(msg.schema_version)
+    return msg
 
 
 def from_builtins(obj: Any, cls: type[T]) -> T:
     """Convert parsed TOML/JSON (dicts and lists) into a schema message, same rules as decode."""
+    if not isinstance(obj, dict):
+        raise ProtocolError(f"malformed {cls.__name__}: expected a table, got {type(obj).__name__}")
+    _version_gate(obj, cls)
     try:
-        if not isinstance(obj, dict):
-            raise msgspec.ValidationError(f"expected a table, got {type(obj).__name__}")
-        _check_version(msgspec.convert(obj, _Versioned).schema_version)
         return msgspec.convert(obj, cls)
     except msgspec.ValidationError as exc:
-        raise ProtocolError(f"malformed {cls.__name__}: {exc}") from None
+        raise _malformed(cls, exc) from None
 
 
 def to_builtins(msg: msgspec.Struct) -> Any:

@@ -15,8 +15,8 @@ import msgspec
 from onboard.interface.catalogue import PayloadObject, default_catalogue
 from onboard.interface.limits import Geofence, VehicleLimits
 from onboard.interface.schemas import (
-    Abort, CrossGap, Figure8, Goto, Grasp, Hold, Land, Mission, Morph, Release, Takeoff,
-    Trajectory, Vec3, step_name,
+    MAX_MISSION_BYTES, Abort, CrossGap, Figure8, Goto, Grasp, Hold, Land, Mission, Morph, Release, Takeoff,
+    Trajectory, Vec3, encode, step_name,
 )
 
 _MISSION_ID = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
@@ -67,6 +67,19 @@ def check_mission(mission: Mission, limits: VehicleLimits = VehicleLimits(),
     reasons = chk.run(mission, context)
     st = chk.state
     return reasons, MissionEstimate(st.duration_s, st.energy_frac, tuple(st.step_s))
+
+
+def input_errors(mission: Mission, limits: VehicleLimits = VehicleLimits()) -> list[str]:
+    """The reasons no vehicle state can fix: non-finite numbers, too many steps, too large a
+    message. ``mission run`` refuses to send such a mission."""
+    reasons = [f"not a finite number: {p}" for p in non_finite_paths(mission)]
+    if len(mission.steps) > limits.max_steps:
+        reasons.append(f"{len(mission.steps)} steps, more than {limits.max_steps}")
+    size = len(encode(mission))
+    if size > MAX_MISSION_BYTES:
+        reasons.append(f"the mission encodes to {size} bytes, more than the {MAX_MISSION_BYTES}-"
+                       f"byte limit of a mission message")
+    return reasons
 
 
 def non_finite_paths(obj, path: str = "") -> list[str]:
@@ -150,6 +163,10 @@ class _Checker:
             self.bad("the mission has no steps")
         if len(mission.steps) > self.lim.max_steps:
             self.bad(f"{len(mission.steps)} steps, more than {self.lim.max_steps}")
+        size = len(encode(mission))
+        if size > MAX_MISSION_BYTES:
+            self.bad(f"the mission encodes to {size} bytes, more than the {MAX_MISSION_BYTES}-"
+                     f"byte limit of a mission message")
         if any(isinstance(s, Abort) for s in mission.steps) and len(mission.steps) > 1:
             self.bad("abort must be a mission's only step")
         for i, step in enumerate(mission.steps):

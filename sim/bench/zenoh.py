@@ -1,7 +1,9 @@
 """``ringrotor-sim bench zenoh``: mission-accept round trip and fleet telemetry throughput.
 
 Vehicles run in separate processes (multiprocessing ``spawn``: zenoh must not be forked),
-loopback TCP, scouting and shared memory off. Results go to ``results/bench_zenoh.json``.
+loopback TCP, scouting and shared memory off. Results go to ``results/bench_zenoh.json``:
+``mission_rtt_ms {median, p99, max, queries}`` and ``telemetry {vehicles, rate_hz, duration_s,
+sent, received, received_per_s, loss_frac}``. ``--quick`` runs small counts in a few seconds.
 """
 from __future__ import annotations
 
@@ -21,17 +23,37 @@ from rich.table import Table
 from onboard.comms import GroundStation, VehicleEndpoint, free_tcp_port, loopback_config
 from onboard.errors import LinkError
 from onboard.interface import Goto, Land, Mission, MissionReply, Takeoff, Telemetry
+from sim.bench.common import results_dir
 
 MISSION = Mission("bench", [Takeoff(1.0), Goto((1.0, 0.0, 1.0)), Land()])
 
 
+FULL = {"queries": 500, "vehicles": 10, "rate_hz": 50.0, "duration_s": 5.0, "warmup": 20}
+QUICK = {"queries": 30, "vehicles": 2, "rate_hz": 20.0, "duration_s": 1.0, "warmup": 5}
+
+
+def _positive(cast):
+    def parse(text: str):
+        try:
+            value = cast(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not 0 < value < float("inf"):
+            raise argparse.ArgumentTypeError(f"must be positive: {text!r}")
+        return value
+    return parse
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
-    p.add_argument("--out", type=Path, default=Path("results/bench_zenoh.json"))
-    p.add_argument("--queries", type=int, default=500, help="mission round trips to time")
-    p.add_argument("--vehicles", type=int, default=10)
-    p.add_argument("--rate-hz", type=float, default=50.0, help="telemetry rate of each vehicle")
-    p.add_argument("--duration-s", type=float, default=5.0, help="telemetry phase length")
+    p.add_argument("--out", type=Path, default=None,
+                   help="results file (default results/bench_zenoh.json, or $RINGROTOR_RESULTS_DIR)")
+    p.add_argument("--quick", action="store_true",
+                   help=f"small counts, a few seconds: {', '.join(f'{k}={v}' for k, v in QUICK.items())}")
+    p.add_argument("--queries", type=_positive(int), help=f"mission round trips to time (default {FULL['queries']})")
+    p.add_argument("--vehicles", type=_positive(int), help=f"default {FULL['vehicles']}")
+    p.add_argument("--rate-hz", type=_positive(float), help=f"telemetry rate of each vehicle (default {FULL['rate_hz']:g})")
+    p.add_argument("--duration-s", type=_positive(float), help=f"telemetry phase length (default {FULL['duration_s']:g})")
 
 
 def _config(port: int | None, connect_ports=()):
@@ -42,7 +64,7 @@ def _serve_vehicles(ports, rate_hz, duration_s, ready, start, stop, results) -> 
     """Child process: one VehicleEndpoint (own session) per port; publish on ``start``."""
     import logging
 
-    logging.basicConfig(level=logging.WARNING)
+    logging.basicConfig(level=logging.ERROR)  # e.g. "ground station lost" between phases
     eps = []
     try:
         for i, port in enumerate(ports):
@@ -83,19 +105,21 @@ class _Children:
                                 args=(ports, rate_hz, duration_s, ready, start, stop, results))
         proc.start()
         self.procs.append(proc)
-        self.stops.append(stop)
+        self.stops += [start, stop]  # close() sets both: a child may still wait for start
         if not ready.wait(30.0):
             raise LinkError("bench vehicles did not start within 30 s")
         return start, results
 
     def close(self):
-        for s in self.stops:
-            s.set()
+        """Stop and join every child started so far (the next phase gets the CPU to itself)."""
+        for event in self.stops:
+            event.set()
         for p in self.procs:
             p.join(10.0)
             if p.is_alive():
                 p.terminate()
                 p.join(5.0)
+        self.procs, self.stops = [], []
 
 
 def _wait_fleet(gs: GroundStation, n: int, timeout_s: float = 10.0) -> None:
@@ -111,12 +135,12 @@ def _percentile(xs: list[float], q: float) -> float:
     return s[min(len(s) - 1, int(round(q * (len(s) - 1))))]
 
 
-def bench_round_trip(children: _Children, n: int, progress: Progress) -> dict:
+def bench_round_trip(children: _Children, n: int, progress: Progress, warmup: int = 20) -> dict:
     port = free_tcp_port()
     children.start([port])
     with GroundStation(_config(None, [port])) as gs:
         _wait_fleet(gs, 1)
-        for _ in range(20):  # warm up
+        for _ in range(warmup):
             gs.send_mission("bench00", MISSION, timeout_s=2.0)
         task = progress.add_task("mission round trips", total=n)
         rtt_ms = []
@@ -127,8 +151,8 @@ def bench_round_trip(children: _Children, n: int, progress: Progress) -> dict:
             assert reply.accepted
             progress.advance(task)
             time.sleep(0.002)
-    return {"queries": n, "median_ms": statistics.median(rtt_ms),
-            "p99_ms": _percentile(rtt_ms, 0.99), "max_ms": max(rtt_ms)}
+    return {"queries": n, "median": statistics.median(rtt_ms),
+            "p99": _percentile(rtt_ms, 0.99), "max": max(rtt_ms)}
 
 
 def bench_telemetry(children: _Children, vehicles: int, rate_hz: float, duration_s: float,
@@ -164,29 +188,34 @@ def bench_telemetry(children: _Children, vehicles: int, rate_hz: float, duration
 
 
 def run(args: argparse.Namespace) -> int:
+    base = QUICK if args.quick else FULL
+    cfg = {k: getattr(args, k, None) or v for k, v in base.items()}
+    out = args.out or results_dir() / "bench_zenoh.json"
     console = Console(stderr=True)
     children = _Children()
     try:
         with Progress(console=console, transient=True) as progress:
-            rtt = bench_round_trip(children, args.queries, progress)
-            tel = bench_telemetry(children, args.vehicles, args.rate_hz, args.duration_s, progress)
+            rtt = bench_round_trip(children, cfg["queries"], progress, cfg["warmup"])
+            children.close()
+            tel = bench_telemetry(children, cfg["vehicles"], cfg["rate_hz"], cfg["duration_s"],
+                                  progress)
     finally:
         children.close()
-    result = {"bench": "zenoh", "python": sys.version.split()[0], "round_trip": rtt,
-              "telemetry": tel, "unix_time": time.time()}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    result = {"bench": "zenoh", "quick": args.quick, "python": sys.version.split()[0],
+              "mission_rtt_ms": rtt, "telemetry": tel, "unix_time": time.time()}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
     table = Table(title="Zenoh loopback (separate processes, shared memory off)")
     table.add_column("measure")
     table.add_column("value", justify="right")
-    table.add_row("mission accept round trip, median", f"{rtt['median_ms']:.3f} ms")
-    table.add_row("mission accept round trip, p99", f"{rtt['p99_ms']:.3f} ms")
+    table.add_row("mission accept round trip, median", f"{rtt['median']:.3f} ms")
+    table.add_row("mission accept round trip, p99", f"{rtt['p99']:.3f} ms")
     table.add_row(f"telemetry received ({tel['vehicles']} vehicles x {tel['rate_hz']:g} Hz)",
                   f"{tel['received_per_s']:.0f} msg/s")
     table.add_row("telemetry loss", f"{100 * tel['loss_frac']:.2f} %")
     Console().print(table)
-    print(f"written {args.out}")
+    print(f"written {out}")
     return 0

@@ -12,14 +12,17 @@ from onboard.interface import MissionReply
 
 
 class FakeVehicle:
-    """A VehicleEndpoint whose handler accepts every valid mission and records e-stops."""
+    """A VehicleEndpoint whose handler accepts every valid mission and records e-stops and
+    ground-station loss/return. ``config(port)`` makes its ZenohConfig (default: loopback)."""
 
-    def __init__(self, vehicle_id: str, port: int, handler=None, **kw):
+    def __init__(self, vehicle_id: str, port: int, handler=None, config=None, **kw):
         self.port = port
-        self.missions, self.estops = [], []
+        self.missions, self.estops, self.gs_changes = [], [], []
         self.estopped = threading.Event()
-        self.endpoint = VehicleEndpoint(vehicle_id, loopback_config(port), handler or self.accept,
-                                        self.on_estop, **kw)
+        kw.setdefault("on_gs_lost", self.gs_changes.append)
+        kw.setdefault("on_gs_back", self.gs_changes.append)
+        self.endpoint = VehicleEndpoint(vehicle_id, (config or loopback_config)(port),
+                                        handler or self.accept, self.on_estop, **kw)
 
     def accept(self, mission):
         self.missions.append(mission)
@@ -59,6 +62,23 @@ def station_for():
         gs = GroundStation(loopback_config(None, tuple(v.port for v in vehicles)))
         made.append(gs)
         wait_for(lambda: set(gs.vehicles(0.5)) >= {v.endpoint.vehicle_id for v in vehicles})
+        return gs
+
+    try:
+        yield make
+    finally:
+        for gs in made:
+            gs.close()
+
+
+@pytest.fixture
+def stations():
+    """Factory: ``stations(config, name=None)`` -> a GroundStation, closed in teardown."""
+    made: list[GroundStation] = []
+
+    def make(config, name=None) -> GroundStation:
+        gs = GroundStation(config, name)
+        made.append(gs)
         return gs
 
     try:

@@ -102,7 +102,7 @@ def test_that_an_undecodable_estop_still_stops_the_vehicle(vehicles, station_for
     gs = station_for(v)
     pub = gs.session.declare_publisher("ringrotor/estop")
     try:
-        wait_for(lambda: pub.matching_status, what="matching subscriber")
+        wait_for(lambda: pub.matching_status.matching, what="matching subscriber")
         pub.put(b"\x00junk")
         assert v.estopped.wait(2.0)
     finally:
