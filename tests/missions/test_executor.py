@@ -124,12 +124,15 @@ def test_that_a_rejection_lists_every_reason(ex):
     assert any(r.startswith("step 2") for r in reasons)
 
 
-def test_that_the_express_box_fits_and_a_catalogue_object_narrower_than_s_does_not(ex):
-    ok = mission(Grasp(object_pos_enu_m=(1, 0, 1.2), object_id="express_box"))
+def test_that_catalogue_objects_fit_and_an_object_narrower_than_the_s_opening_does_not(ex):
     airborne = MissionContext(pos_enu_m=(0.0, 0.0, 1.0), airborne=True)
-    assert validate_mission(ok, ex.limits, Geofence(), airborne, default_catalogue()) == []
-    narrow = mission(Grasp(object_pos_enu_m=(1, 0, 1.2), object_id="bar"))  # 0.16 m < 0.164 m
-    assert not ex.submit(narrow, snap()).accepted
+    for object_id in default_catalogue():
+        ok = mission(Grasp(object_pos_enu_m=(1, 0, 1.2), object_id=object_id))
+        assert validate_mission(ok, ex.limits, Geofence(), airborne, default_catalogue()) == [], object_id
+    narrow = mission(Grasp(object_pos_enu_m=(1, 0, 1.2), dimensions_m=(0.15, 0.04, 0.40), mass_kg=0.1,
+                           inertia_kg_m2=(2e-3, 2e-3, 2e-4)))  # 0.15 m < the 0.164 m opening at S
+    reply = ex.submit(narrow, snap())
+    assert not reply.accepted and any("0.15" in r or "held" in r for r in reply.reasons), reply.reasons
 
 
 def test_that_morphing_steps_are_rejected_when_the_servo_link_is_down(ex):
