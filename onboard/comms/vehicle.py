@@ -65,11 +65,13 @@ class VehicleEndpoint:
                  max_mission_bytes: int = MAX_MISSION_BYTES, queue_size: int = 8,
                  clock: Callable[[], float] = time.monotonic, worker_join_timeout_s: float = 5.0,
                  telemetry_rate_hz: float | None = None, on_gs_lost: GsCallback | None = None,
-                 on_gs_back: GsCallback | None = None, gs_loss_timeout_s: float = 3.0):
+                 on_gs_back: GsCallback | None = None, gs_loss_timeout_s: float = 3.0,
+                 announce_replies: bool = True):
         import zenoh
 
         self.vehicle_id = keys.check_vehicle_id(vehicle_id)
         self._on_mission, self._on_estop = on_mission, on_estop
+        self._announce_replies = announce_replies
         self._validate = validator or validate_mission
         self._max_bytes, self._clock = max_mission_bytes, clock
         self._join_timeout_s = worker_join_timeout_s
@@ -188,7 +190,8 @@ class VehicleEndpoint:
         kind = EventKind.MISSION_ACCEPTED if reply.accepted else EventKind.MISSION_REJECTED
         if not reply.accepted:
             self.counters["rejected"] += 1
-        self.publish_event(kind, "; ".join(reply.reasons), reply.mission_id)
+        if self._announce_replies:  # else the handler publishes its own accepted/rejected event
+            self.publish_event(kind, "; ".join(reply.reasons), reply.mission_id)
         return reply
 
     def _rejected(self, mission_id: str, reasons: list[str]) -> MissionReply:

@@ -119,6 +119,10 @@ class ControlLoop:
         if self.executor is not None:
             self.executor.estop()
 
+    def note_event(self, kind: str, message: str, **data) -> None:
+        """Record an event from another thread (Zenoh callbacks) in the flight log."""
+        self._event(kind, message, **data)
+
     def _event(self, kind: str, message: str, **data) -> None:
         t = self.clock()
         self.events.append((t, kind, message))

@@ -102,7 +102,8 @@ class Service:
         self.endpoint = VehicleEndpoint(
             self.cfg.vehicle_id, zcfg, on_mission=self._on_mission, on_estop=lambda msg: self.loop.estop(msg.reason),
             validator=lambda mission: [],  # the executor validates against the live state
-            on_gs_lost=lambda status: self._on_gs_lost(), gs_loss_timeout_s=self.cfg.mission.gs_loss_timeout_s)
+            on_gs_lost=lambda status: self._on_gs_lost(), on_gs_back=lambda status: self._on_gs_back(),
+            gs_loss_timeout_s=self.cfg.mission.gs_loss_timeout_s, announce_replies=False)
 
     def describe(self) -> str:
         return (f"mavlink {self.link_cfg.url}, servo {self.servo_url if self.servo else 'off'}, "
@@ -139,7 +140,12 @@ class Service:
 
     def _on_gs_lost(self) -> None:
         log.warning("ground station lost: finishing the segment, then holding")
+        self.loop.note_event("gs_lost", "ground station lost: finishing the segment, then holding")
         self.executor.hold_here()
+
+    def _on_gs_back(self) -> None:
+        log.info("ground station back")
+        self.loop.note_event("gs_back", "ground station back")
 
     def _submit_when_ready(self, mission, timeout_s: float = 10.0) -> None:
         deadline = time.monotonic() + timeout_s

@@ -1,0 +1,244 @@
+"""The loopback HIL rig: the simulated vehicle, the onboard service and (optionally) a ground
+station, as separate processes on 127.0.0.1 with free ports. Used by `make demo`, the HIL
+benches and the end-to-end tests. Every process runs in its own process group and is stopped
+(SIGTERM, then SIGKILL) when the rig closes.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from onboard.errors import LinkTimeout, RingRotorError
+
+log = logging.getLogger(__name__)
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def toml_dump(data: dict, prefix: str = "") -> str:
+    """Small TOML writer for generated configs (scalars, lists, tables, arrays of tables)."""
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        raise TypeError(f"cannot write {v!r} as TOML")
+
+    lines, tables = [], []
+    for k, v in data.items():
+        if isinstance(v, dict):
+            tables.append((k, v, False))
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            tables.extend((k, x, True) for x in v)
+        else:
+            lines.append(f"{k} = {value(v)}")
+    out = "\n".join(lines) + "\n"
+    for name, body, array in tables:
+        full = f"{prefix}{name}"
+        out += f"\n{'[[' + full + ']]' if array else '[' + full + ']'}\n" + toml_dump(body, full + ".")
+    return out
+
+
+class Proc:
+    """A child process in its own group, output to a log file."""
+
+    def __init__(self, name: str, argv: list[str], log_path: Path, env: dict | None = None):
+        self.name = name
+        self.log_path = log_path
+        self._log = open(log_path, "wb")
+        self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO_ROOT,
+                                     env={**os.environ, **(env or {})}, start_new_session=True)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def output(self, tail: int = 4000) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")[-tail:]
+
+    def wait(self, timeout_s: float) -> int:
+        try:
+            return self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            raise LinkTimeout(f"{self.name} did not finish within {timeout_s:.0f} s") from None
+
+    def stop(self, timeout_s: float = 8.0) -> int | None:
+        try:
+            if self.alive():
+                os.killpg(self.proc.pid, signal.SIGTERM)
+                try:
+                    self.proc.wait(timeout_s)
+                except subprocess.TimeoutExpired:
+                    pass
+            try:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            self.proc.wait(timeout_s)
+        finally:
+            self._log.close()
+        return self.proc.returncode
+
+
+@dataclass
+class RigConfig:
+    workdir: Path
+    vehicle_id: str = "rr1"
+    world: str | None = None                 # sim world TOML (gaps, objects)
+    servo_board: str = "auto"
+    offboard_mode: str = "motors"
+    controller: str = "nmpc"
+    zenoh: bool = True
+    sim: dict = field(default_factory=dict)       # extra [sim]-level tables for the sim vehicle config
+    service: dict = field(default_factory=dict)   # extra tables for the onboard config
+    mission: str | None = None               # a mission file the service flies at start
+    autostart: str = "none"
+    exit_when_done: bool = False
+    duration_s: float | None = None
+
+
+class HilRig:
+    """``with HilRig(RigConfig(...)) as rig: rig.gs("mission", "run", ...)``."""
+
+    def __init__(self, cfg: RigConfig):
+        self.cfg = cfg
+        self.workdir = Path(cfg.workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self.procs: list[Proc] = []
+        self.sim: Proc | None = None
+        self.service: Proc | None = None
+        self.zenoh_endpoint: str | None = None
+        self.sim_status_path = self.workdir / f"sim_{cfg.vehicle_id}.json"
+        self.service_status_path = self.workdir / f"service_{cfg.vehicle_id}.json"
+        self.log_dir = self.workdir / "logs"
+
+    # ------------------------------------------------------------ lifecycle
+    def __enter__(self) -> "HilRig":
+        try:
+            self.start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _spawn(self, name: str, argv: list[str]) -> Proc:
+        p = Proc(name, argv, self.workdir / f"{name}.log")
+        self.procs.append(p)
+        return p
+
+    def start(self, ready_timeout_s: float = 30.0) -> None:
+        c = self.cfg
+        onboard_port = free_port()
+        sim_cfg = {"schema_version": 1, **c.sim}
+        sim_cfg.setdefault("sim", {})
+        sim_cfg["sim"] = {"servo_board": c.servo_board, **sim_cfg["sim"]}
+        sim_cfg_path = self.workdir / f"sim_{c.vehicle_id}.toml"
+        sim_cfg_path.write_text(toml_dump(sim_cfg))
+        argv = [sys.executable, "-m", "sim.cli", "vehicle", "--config", str(sim_cfg_path), "--status-file",
+                str(self.sim_status_path), "--onboard-port", str(onboard_port), "--gcs-port", str(free_port())]
+        if c.world:
+            argv += ["--world", c.world]
+        self.sim = self._spawn(f"sim_{c.vehicle_id}", argv)
+        status = self._wait(lambda: self._read(self.sim_status_path), ready_timeout_s, "the sim vehicle", self.sim)
+        if c.servo_board != "none":
+            status = self._wait(lambda: (s := self._read(self.sim_status_path)) and s.get("servo_pty") and s,
+                                ready_timeout_s, "the servo board pty", self.sim)
+        self.gcs_port = status["links"]["gcs"]["target"][1] if "links" in status else None
+        service_cfg = {
+            "schema_version": 1, "vehicle_id": c.vehicle_id,
+            "mavlink": {"url": f"udpin:127.0.0.1:{onboard_port}", "offboard_mode": c.offboard_mode},
+            "servo": {"url": status.get("servo_pty") or "/dev/null", "enabled": c.servo_board != "none"},
+            "control": {"controller": c.controller},
+            "log": {"dir": str(self.log_dir)},
+            **c.service,
+        }
+        if c.zenoh:
+            port = free_port(socket.SOCK_STREAM)
+            self.zenoh_endpoint = f"tcp/127.0.0.1:{port}"
+            service_cfg["zenoh"] = {"mode": "peer", "listen": [self.zenoh_endpoint], "connect": [],
+                                    **service_cfg.get("zenoh", {})}
+        path = self.workdir / f"onboard_{c.vehicle_id}.toml"
+        path.write_text(toml_dump(service_cfg))
+        argv = [sys.executable, "-m", "onboard.cli", "-v", "run", "--config", str(path),
+                "--status-file", str(self.service_status_path), "--autostart", c.autostart]
+        if c.mission:
+            argv += ["--mission", c.mission]
+        if c.exit_when_done:
+            argv += ["--exit-when-done"]
+        if c.duration_s:
+            argv += ["--duration-s", str(c.duration_s)]
+        self.service = self._spawn(f"onboard_{c.vehicle_id}", argv)
+        self._wait(lambda: "running (" in self.service.output(20000), ready_timeout_s + 60, "the onboard service",
+                   self.service)
+
+    def _read(self, path: Path):
+        try:
+            return json.loads(path.read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            return None
+
+    def _wait(self, predicate, timeout_s: float, what: str, proc: Proc | None = None):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if proc is not None and not proc.alive():
+                raise RingRotorError(f"{proc.name} exited early:\n{proc.output()}")
+            value = predicate()
+            if value:
+                return value
+            time.sleep(0.05)
+        raise LinkTimeout(f"{what} not ready within {timeout_s:.0f} s")
+
+    def close(self) -> None:
+        for p in reversed(self.procs):
+            p.stop()
+        self.procs.clear()
+
+    # -------------------------------------------------------------- helpers
+    def sim_status(self) -> dict:
+        for _ in range(10):
+            st = self._read(self.sim_status_path)
+            if st is not None:
+                return st
+            time.sleep(0.02)
+        raise RingRotorError("no sim status file")
+
+    def service_status(self) -> dict | None:
+        return self._read(self.service_status_path)
+
+    def gs(self, *args: str, timeout_s: float = 300.0) -> subprocess.CompletedProcess:
+        """Run ``ringrotor-gs ARGS --zenoh-connect <the service's endpoint>``."""
+        argv = [sys.executable, "-m", "groundstation.cli", *args]
+        if self.zenoh_endpoint and "--zenoh-connect" not in args:
+            argv += ["--zenoh-connect", self.zenoh_endpoint]
+        return subprocess.run(argv, cwd=REPO_ROOT, capture_output=True, text=True, timeout=timeout_s)
+
+    def stop_service(self, timeout_s: float = 10.0) -> int | None:
+        """SIGTERM the onboard service (it writes its status file) and wait."""
+        if self.service is None:
+            return None
+        rc = self.service.stop(timeout_s)
+        self.procs.remove(self.service)
+        return rc
+
+    def flight_logs(self) -> list[Path]:
+        return sorted(self.log_dir.glob("*.mcap"))
