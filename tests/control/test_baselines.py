@@ -11,7 +11,14 @@ import pytest
 import scipy.linalg
 
 from onboard.control.base import ControllerStatus
-from onboard.control.baselines import BodyRateLqrController, LeePidController, PositionGains, body_rate_lqr_gain
+from onboard.control.baselines import (
+    BodyRateLqrController,
+    LeeAttitudeGains,
+    LeePidController,
+    LqrGains,
+    PositionGains,
+    body_rate_lqr_gain,
+)
 from onboard.control.baselines.common import StageRow
 from onboard.control.trajectories import SIZE_L_M, SIZE_S_M, ConstantSize, Figure8, Hold, PeriodicMorph, ReferenceBuilder
 from onboard.errors import ConfigError
@@ -41,8 +48,19 @@ def lagged_axis(lam, dt_s=DT_S, lag_s=LAG_S):
 
 
 def min_damping(a_cl, dt_s=DT_S):
-    s = np.log(np.linalg.eigvals(a_cl).astype(complex)) / dt_s
+    z = np.linalg.eigvals(a_cl).astype(complex)
+    s = np.log(z[np.abs(z) > 1e-12]) / dt_s                 # a zero pole (dead filter state) is no mode
     return float(np.min(-s.real / np.abs(s)))
+
+
+def attitude_loop(lam, k_att, k_e, k_d, filter_s):
+    """One axis in closed loop, state (angle, rate, delivered torque, filtered feedback): the rate
+    command −k_att·angle through the first-order low-pass, u = −k_e (rate − command) − k_d d."""
+    a, b = lagged_axis(lam)
+    alpha = np.exp(-DT_S / filter_s) if filter_s > 0 else 0.0
+    f_row = np.array([-(1.0 - alpha) * k_att, 0.0, 0.0, alpha])
+    u_row = k_e * f_row - np.array([0.0, k_e, k_d, 0.0])
+    return np.vstack([np.hstack([a, np.zeros((3, 1))]) + b @ u_row[None], f_row[None]])
 
 
 @pytest.mark.parametrize("size", [SIZE_S_M, SIZE_L_M])
@@ -56,15 +74,26 @@ def test_that_the_lag_free_lqr_gain_solves_the_discrete_riccati_equation(model, 
     assert np.all(k.torque == 0.0)
 
 
-@pytest.mark.parametrize("size", [SIZE_S_M, 0.35, SIZE_L_M])
-def test_that_the_lag_aware_closed_form_matches_the_riccati_solution(model, size):
-    """Closed form (Chang-Letov + Ackermann per principal axis) against scipy's 6-state DARE and
-    against a per-axis DARE built from the matrix exponential."""
+@pytest.mark.parametrize("size", [SIZE_S_M, SIZE_L_M])
+def test_that_the_lag_free_gain_with_a_yaw_torque_weight_solves_the_riccati_equation(model, size):
     j = model.at(size).inertia_kg_m2
-    k = body_rate_lqr_gain(j, DT_S, motor_lag_s=LAG_S)
-    ref = body_rate_lqr_gain(j, DT_S, motor_lag_s=LAG_S, method="scipy")
+    k = body_rate_lqr_gain(j, DT_S, r_yaw=100.0)
+    np.testing.assert_allclose(k.rate, body_rate_lqr_gain(j, DT_S, method="scipy", r_yaw=100.0).rate,
+                               rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("r_yaw", [None, 100.0])
+@pytest.mark.parametrize("size", [SIZE_S_M, 0.35, SIZE_L_M])
+def test_that_the_lag_aware_closed_form_matches_the_riccati_solution(model, size, r_yaw):
+    """Closed form (Chang-Letov + Ackermann per singular axis of J⁻¹R^-½) against scipy's 6-state
+    DARE with R = diag(1, 1, r_yaw), and for R = I against a per-axis DARE from the matrix exponential."""
+    j = model.at(size).inertia_kg_m2
+    k = body_rate_lqr_gain(j, DT_S, motor_lag_s=LAG_S, r_yaw=r_yaw)
+    ref = body_rate_lqr_gain(j, DT_S, motor_lag_s=LAG_S, method="scipy", r_yaw=r_yaw)
     np.testing.assert_allclose(k.rate, ref.rate, rtol=1e-9, atol=1e-11)
     np.testing.assert_allclose(k.torque, ref.torque, rtol=1e-9, atol=1e-11)
+    if r_yaw is not None:
+        return
     lam, u = np.linalg.eigh(j)
     for i, lam_i in enumerate(lam):
         a, b = lagged_axis(lam_i)
@@ -76,18 +105,49 @@ def test_that_the_lag_aware_closed_form_matches_the_riccati_solution(model, size
 
 @pytest.mark.parametrize("size", [SIZE_S_M, SIZE_L_M])
 def test_that_the_lag_aware_design_damps_the_attitude_loop_that_the_lag_free_one_leaves_ringing(model, size):
-    """Linearised per principal axis (angle, rate, delivered torque) with the 30 ms motor lag and the
-    tilt gain k_rp = 12 /s. Measured: lag-aware zeta >= 0.68, lag-free 0.06 (S) / 0.12 (L)."""
-    lqr = BodyRateLqrController(model)
-    k_rp = lqr.gains.k_rp_1_s
-    lam = np.linalg.eigvalsh(model.at(size).inertia_kg_m2)[:2]      # roll and pitch
-    for lam_i in lam:
-        a, b = lagged_axis(lam_i)
-        aware = body_rate_lqr_gain(np.eye(3) * lam_i, DT_S, motor_lag_s=LAG_S)
-        k_e, k_d = aware.rate[0, 0], aware.torque[0, 0]
-        assert min_damping(a - b @ np.array([[k_rp * k_e, k_e, k_d]])) > 0.6
-        k_free = body_rate_lqr_gain(np.eye(3) * lam_i, DT_S).rate[0, 0]
-        assert min_damping(a - b @ np.array([[k_rp * k_free, k_free, 0.0]])) < 0.2
+    """Linearised per body axis (angle, rate, delivered torque, filtered feedback) with the 30 ms motor
+    lag, the default gains (k_rp 12 /s, k_yaw 2 /s, yaw torque weight 100) and the 20 ms attitude filter.
+    Measured zeta: roll/pitch 0.72-0.76 (S) / 0.52-0.57 (L), without the filter 0.77 / 0.69; yaw
+    1.0 (S) / 0.62 (L); the lag-free design 0.06 (S) / 0.12 (L) without the filter."""
+    g = LqrGains()
+    j = np.diag(np.diag(model.at(size).inertia_kg_m2))
+    aware = body_rate_lqr_gain(j, DT_S, motor_lag_s=LAG_S, r_yaw=g.r_yaw_torque)
+    free = body_rate_lqr_gain(j, DT_S, r_yaw=g.r_yaw_torque)
+    for axis, k_att in enumerate([g.k_rp_1_s, g.k_rp_1_s, g.k_yaw_1_s]):
+        lam, k_e, k_d = j[axis, axis], aware.rate[axis, axis], aware.torque[axis, axis]
+        assert min_damping(attitude_loop(lam, k_att, k_e, k_d, g.attitude_filter_s)) > 0.5
+        assert min_damping(attitude_loop(lam, k_att, k_e, k_d, 0.0)) > 0.6
+        if axis < 2:
+            assert min_damping(attitude_loop(lam, k_att, free.rate[axis, axis], 0.0, 0.0)) < 0.2
+
+
+@pytest.mark.parametrize("size", [SIZE_S_M, SIZE_L_M])
+def test_that_the_yaw_torque_weight_cuts_the_yaw_gains_and_keeps_the_roll_pitch_design(model, size):
+    """R = diag(1, 1, 100): yaw torque priced like the rotor-thrust difference it needs (lever 15 mm
+    against 0.13-0.20 m). Measured: yaw K_e 2.40 -> 0.30 (S), 2.76 -> 0.31 (L); roll/pitch within 0.5 %."""
+    j = model.at(size).inertia_kg_m2
+    printed = body_rate_lqr_gain(j, DT_S, motor_lag_s=LAG_S)
+    weighted = BodyRateLqrController(model).gain(j)
+    assert weighted.rate[2, 2] < 0.15 * printed.rate[2, 2]
+    np.testing.assert_allclose(np.diag(weighted.rate)[:2], np.diag(printed.rate)[:2], rtol=0.01)
+    np.testing.assert_allclose(np.diag(weighted.torque)[:2], np.diag(printed.torque)[:2], rtol=0.01)
+    # a roll/pitch rate error asks for almost no yaw torque (measured 0.014 N·m per rad/s at S)
+    assert np.abs(weighted.rate[2, :2]).max() < 0.02
+
+
+def test_that_the_attitude_feedback_is_low_passed_and_restarts_after_reset(model):
+    """A tilt step: the rate command rises as 1 − exp(−t/20 ms); without the filter it is there at once."""
+    w, p = hover_window(model)
+    tilted = HOVER.copy()
+    tilted[6:10] = [np.cos(0.05), np.sin(0.05), 0.0, 0.0]
+    lqr, raw = BodyRateLqrController(model), BodyRateLqrController(model, gains=LqrGains(attitude_filter_s=0.0))
+    lqr.step(0.0, HOVER, w, p)
+    cmds = [lqr.step(k * DT_S, tilted, w, p).rate_cmd_flu_rad_s[0] for k in range(1, 6)]
+    final = raw.step(0.0, tilted, w, p).rate_cmd_flu_rad_s[0]
+    assert final < -1.0
+    np.testing.assert_allclose(cmds, final * (1.0 - np.exp(-np.arange(1, 6) * DT_S / 0.02)), rtol=0.02)
+    lqr.reset()
+    assert lqr.step(1.0, tilted, w, p).rate_cmd_flu_rad_s[0] == pytest.approx(final, rel=1e-9)
 
 
 def test_that_the_lag_aware_gain_is_cheap_enough_to_recompute_every_step(model):
@@ -154,6 +214,32 @@ def test_that_the_baseline_fills_rate_and_thrust_commands_at_hover(model, name):
     tilted[6:10] = [np.cos(0.1), np.sin(0.1), 0.0, 0.0]       # rolled 0.2 rad left
     out = CONTROLLERS[name](model).step(0.0, tilted, w, p)
     assert out.rate_cmd_flu_rad_s[0] < -0.1 and out.info["torque_flu_nm"][0] < 0.0
+
+
+@pytest.mark.parametrize("size", [SIZE_S_M, SIZE_L_M])
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_that_a_half_degree_yaw_error_moves_no_rotor_by_more_than_a_tenth_of_a_newton(model, name, size):
+    """The mocap noise (0.5°) on yaw: measured PID 0.04 N (0.36 N with K_R = 2.5 on yaw), LQR 0.09 N
+    (0.7 N with R = I). Yaw authority is κ = 15 mm per newton, ~1/10 of roll/pitch's."""
+    w, p = hover_window(model, size)
+    yawed = HOVER.copy()
+    yawed[6:10] = [np.cos(np.radians(0.25)), 0.0, 0.0, np.sin(np.radians(0.25))]
+    out = CONTROLLERS[name](model).step(0.0, yawed, w, p)
+    assert abs(out.info["torque_flu_nm"][2]) > 1e-4                  # it does correct the yaw
+    assert np.abs(out.thrusts_n - w.thrusts_n[0]).max() < 0.1
+
+
+def test_that_the_pid_scales_the_printed_gains_on_roll_pitch_only():
+    g = LeeAttitudeGains()
+    np.testing.assert_allclose(g.k_r_diag, [2.5, 2.5, 0.25])
+    np.testing.assert_allclose(g.k_omega_diag, [0.46, 0.46, 0.23])
+    np.testing.assert_allclose(LeeAttitudeGains.table_ii_literal().k_r_diag, 0.25)
+    with pytest.raises(ConfigError, match="k_omega_yaw_nm_s_per_rad"):
+        LeeAttitudeGains(k_omega_yaw_nm_s_per_rad=0.0)
+    with pytest.raises(ConfigError, match="attitude_filter_s"):
+        LqrGains(attitude_filter_s=-0.01)
+    with pytest.raises(ConfigError, match="r_yaw_torque"):
+        LqrGains(r_yaw_torque=0.0)
 
 
 @pytest.mark.parametrize("name", CONTROLLERS)

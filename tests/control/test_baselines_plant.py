@@ -9,7 +9,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from onboard.control.baselines import BodyRateLqrController, LeeAttitudeGains, LeePidController, PositionGains
+from onboard.control.baselines import (
+    BodyRateLqrController,
+    LeeAttitudeGains,
+    LeePidController,
+    LqrGains,
+    PositionGains,
+)
 from onboard.control.trajectories import SIZE_L_M, SIZE_S_M, ConstantSize, Figure8, Hold, PeriodicMorph, ReferenceBuilder
 from onboard.model import VehicleModel
 from sim.closed_loop import ClosedLoopConfig, run_closed_loop
@@ -46,27 +52,46 @@ def test_that_the_baseline_recovers_from_a_half_metre_offset(model, name, size):
               initial_pos_enu_m=(0.5, 0.0, 1.5))
     err = log.pos_error_m
     assert err[0] > 0.49
-    # measured max after 4 s (noise): PID 3.0 / 3.3 mm, LQR 6.1 / 5.8 mm at S / L
+    # measured max after 4 s (noise): PID 3.0 / 3.3 mm, LQR 5.8 / 5.8 mm at S / L
     assert err[log.t_s >= 4.0].max() < 0.02
 
 
 # Measured, 4 m x 2 m 8-figure morphing L<->S every 4 s (seed 0), mean / max position error [mm],
-# fraction of steps with a rotor at 6.5 N:
-#   v_max  PID mean/max  sat    LQR mean/max  sat
-#   1.5    4.8 / 10.6    0      4.6 / 9.7     0.13
-#   2.0    5.0 / 10.6    0      4.8 / 9.9     0.13
-#   2.5    5.4 / 10.6    0      5.1 / 9.5     0.16
-# The error is mostly the measurement noise (noise-free: ~1.6 mm mean); the LQR's saturation is
-# noise too (yaw torque: the rotor-drag lever is 15 mm), not the figure.
-@pytest.mark.parametrize("name, sat_max", [("pid", 0.02), ("lqr", 0.25)])
+# fraction of steps with a rotor at 6.5 N, peak rotor command [N]:
+#   v_max  PID mean/max  sat  peak    LQR mean/max  sat  peak
+#   1.5    4.8 / 10.6    0    5.07    4.6 / 9.7     0    5.62
+#   2.0    5.0 / 10.6    0    5.20    4.8 / 10.0    0    5.63
+#   2.5    5.4 / 10.6    0    5.40    5.1 / 9.5     0    5.88
+# The error is mostly the measurement noise (noise-free: ~1.6 mm mean). Before the yaw gains and
+# the LQR's attitude filter the noise put the LQR at 6.5 N on 13-16 % of the steps.
+@pytest.mark.parametrize("name", CONTROLLERS)
 @pytest.mark.parametrize("v_max_m_s", [1.5, 2.0, 2.5])
-def test_that_the_baseline_tracks_the_figure8_while_morphing_on_the_plant(model, name, sat_max, v_max_m_s):
+def test_that_the_baseline_tracks_the_figure8_while_morphing_on_the_plant(model, name, v_max_m_s):
     f8 = Figure8(v_max_m_s=v_max_m_s)
     log = fly(CONTROLLERS[name](model), model, f8, PeriodicMorph(period_s=4.0), f8.duration_s)
     err = log.pos_error_m
     assert log.size_m.min() < SIZE_S_M + 0.01 and log.size_m.max() > SIZE_L_M - 0.01   # it did morph
     assert err.mean() < 0.008 and err.max() < 0.016
-    assert log.saturated_fraction(THRUST_MAX_N) < sat_max
+    assert log.saturated_fraction(THRUST_MAX_N) < 0.005 and log.thrust_cmd_n.max() < 6.3
+
+
+# Hover with the mocap noise only (seed 0, after 0.5 s). Measured rotor-command std [N], S / L:
+# PID 0.087 / 0.070 (0.41 / 0.39 with K_R = 2.5, K_omega = 0.46 on yaw), LQR 0.29 / 0.23
+# (1.19 / 1.12 and 11-14 % saturated with R = I and no attitude filter).
+@pytest.mark.parametrize("name, jitter_max_n", [("pid", 0.15), ("lqr", 0.45)])
+@pytest.mark.parametrize("size", [SIZE_S_M, SIZE_L_M])
+def test_that_mocap_noise_alone_saturates_no_rotor_in_hover(model, name, jitter_max_n, size):
+    log = fly(CONTROLLERS[name](model), model, Hold([0.0, 0.0, 1.5], 5.0), ConstantSize(size), 3.0)
+    u = log.thrust_cmd_n[log.t_s >= 0.5]
+    assert not np.any(u >= THRUST_MAX_N - 1e-3)
+    assert np.std(u - u.mean(axis=0)) < jitter_max_n
+
+
+def test_that_the_printed_lqr_weights_on_yaw_turn_noise_into_saturation(model):
+    """The cause, kept visible: R = I (yaw torque as cheap as roll torque) and no attitude filter."""
+    lqr = BodyRateLqrController(model, gains=LqrGains(r_yaw_torque=1.0, attitude_filter_s=0.0))
+    log = fly(lqr, model, Hold([0.0, 0.0, 1.5], 5.0), ConstantSize(SIZE_S_M), 3.0)
+    assert log.saturated_fraction(THRUST_MAX_N) > 0.05             # measured 0.14
 
 
 @pytest.mark.parametrize("name", CONTROLLERS)
@@ -74,7 +99,7 @@ def test_that_the_baseline_tracks_the_fast_figure8_at_s_size(model, name):
     """S size: the smallest inertia, where the constant-gain PID and the motor lag bite most."""
     f8 = Figure8(v_max_m_s=2.5)
     log = fly(CONTROLLERS[name](model), model, f8, ConstantSize(SIZE_S_M), f8.duration_s)
-    # measured: PID 5.3 / 10.5 mm, LQR 5.1 / 9.8 mm
+    # measured: PID 5.3 / 10.5 mm, LQR 5.1 / 9.5 mm
     assert log.pos_error_m.mean() < 0.008 and log.pos_error_m.max() < 0.016
 
 
@@ -94,7 +119,7 @@ def test_that_the_lag_aware_lqr_rings_less_than_the_lag_free_design(model):
 def test_that_the_baseline_holds_hover_with_a_heavier_inertia(model, name):
     plant = PlantConfig(mismatch=Mismatch(inertia_scale=1.10))
     log = fly(CONTROLLERS[name](model), model, Hold([0.0, 0.0, 1.0], 5.0), ConstantSize(SIZE_S_M), 4.0, plant=plant)
-    # measured: PID 10.5 mm, LQR 9.5 mm (noise)
+    # measured: PID 10.6 mm, LQR 9.2 mm (noise)
     assert log.pos_error_m.max() < 0.02
 
 
