@@ -202,6 +202,8 @@ void sc_core_step(sc_core_t *c, uint16_t adc_raw)
             cmd = cmd > 0.0f ? 1.0f : -1.0f;
             flags |= SC_FLAG_SATURATED;
         }
+        if ((flags & SC_FLAG_WATCHDOG) && cmd > 0.0f) /* holding: may contract, never opens */
+            cmd = 0.0f;
         uint32_t dist = c->target_um > size_um ? c->target_um - size_um : size_um - c->target_um;
         if (dist <= AT_TARGET_UM)
             flags |= SC_FLAG_AT_TARGET;

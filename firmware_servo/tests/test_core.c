@@ -236,6 +236,13 @@ static void test_watchdog_holds_and_resumes(void)
     CHECK((st.flags & SC_FLAG_WATCHDOG) && st.watchdog_trips == 1, "tripped");
     CHECK(abs((int)st.target_um - (int)st.size_um) <= 0 && st.target_um > 370000, "holds %u", st.target_um);
     CHECK(sc_core_pulse_us(&c) == 1500, "hold at the current size: pulse %u", sc_core_pulse_us(&c));
+    uint32_t held = st.target_um;
+    sc_core_step(&c, adc_for_um(held - 2000)); /* below the hold: no expansion while holding */
+    sc_core_state(&c, &st);
+    CHECK(sc_core_pulse_us(&c) == 1500 && st.servo_cmd_permille == 0, "never opens: pulse %u", sc_core_pulse_us(&c));
+    sc_core_step(&c, adc_for_um(held + 2000)); /* above the hold: contracts back to it */
+    CHECK(sc_core_pulse_us(&c) > 1500, "contracts to the hold: pulse %u", sc_core_pulse_us(&c));
+    sc_core_step(&c, adc);
     uint8_t tok[4] = {1, 2, 3, 4};
     send_msg(&c, SC_MSG_PING, 2, tok, 4);
     sc_core_step(&c, adc);

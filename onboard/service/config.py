@@ -64,6 +64,13 @@ class LogSection(_S):
     enabled: bool = True
 
 
+class FaultSection(_S):
+    """Fault injection for HIL tests (never set on a real vehicle)."""
+
+    nmpc_failure_after_s: PosFloat | None = None  # seconds after take-off
+    nmpc_failure_steps: int = 10                  # consecutive failed solves
+
+
 class ServiceConfig(_S):
     schema_version: int
     vehicle_id: str = "rr1"
@@ -73,6 +80,7 @@ class ServiceConfig(_S):
     control: ControlSection = ControlSection()
     mission: MissionSection = MissionSection()
     log: LogSection = LogSection()
+    faults: FaultSection = FaultSection()
     zenoh: dict[str, Any] | None = None        # onboard.comms.config.ZenohConfig; None = no Zenoh
 
 

@@ -63,7 +63,7 @@ class ControlLoop:
                  rate_hz: float = 100.0, state_timeout_s: float = 0.1, command_timeout_s: float = 1.5,
                  low_battery_frac: float = 0.15, flightlog=None, telemetry: Callable | None = None,
                  telemetry_rate_hz: float = 20.0, servo_keepalive_hz: float = 20.0,
-                 clock: Callable[[], float] = time.monotonic):
+                 faults=None, clock: Callable[[], float] = time.monotonic):
         self.model = model
         self.controller = controller
         self.fallback = fallback
@@ -103,6 +103,9 @@ class ControlLoop:
         self._controllers_fresh = False
         self.events: list[tuple[float, str, str]] = []
         self.stop_when: Callable[[], bool] | None = None   # checked every step (e.g. "mission done")
+        self.faults = faults
+        self._flying_since: float | None = None
+        self._fault_injected = False
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
@@ -217,6 +220,8 @@ class ControlLoop:
                 self.controller.reset()
                 self.fallback.reset()
                 self._controllers_fresh = True
+                self._flying_since = now
+            self._inject_faults(now)
             out = self._control(now, state, ref, params)
         else:
             # On the ground (idle or arming): stream idle setpoints; the controllers do not run,
@@ -236,6 +241,8 @@ class ControlLoop:
 
     def _control(self, now, state, ref, params) -> ControlOutput:
         ctrl = self.controller if self.active_controller == self.controller.name else self.fallback
+        if ctrl is self.fallback:
+            self.stats.fallback_steps += 1
         try:
             out = ctrl.step(now, state, ref, params)
             ok = out.status is not ControllerStatus.FAILED and np.all(np.isfinite(out.thrusts_n))
@@ -246,10 +253,22 @@ class ControlLoop:
             return out
         if ctrl is self.fallback:
             raise RuntimeError("the fallback controller failed too")
+        # Take over in this same period: the stream never misses a setpoint.
         self.active_controller = self.fallback.name
+        self.fallback.reset()
         self._event("fallback", f"{self.controller.name} failed; {self.fallback.name} takes over")
+        out = self.fallback.step(now, state, ref, params)
         self.stats.fallback_steps += 1
-        return self.fallback.step(now, state, ref, params)
+        return out
+
+    def _inject_faults(self, now: float) -> None:
+        f = self.faults
+        if f is None or self._fault_injected or f.nmpc_failure_after_s is None or self._flying_since is None:
+            return
+        if now - self._flying_since >= f.nmpc_failure_after_s and hasattr(self.controller, "inject_failure"):
+            self._fault_injected = True
+            self._event("fault_injected", f"forced NMPC failure for {f.nmpc_failure_steps} solves")
+            self.controller.inject_failure(f.nmpc_failure_steps)
 
     def _send(self, out: ControlOutput, idle: bool) -> None:
         if self.offboard_mode == "motors":

@@ -60,7 +60,7 @@ class Service:
         # Controllers first: a missing solver cache compiles here (with progress), before any link.
         controller = make_controller(cfg.control.controller, self.model, cache_dir=cfg.control.solver_cache_dir,
                                      progress=self.progress)
-        fallback = make_controller(cfg.control.fallback, self.model)
+        fallback = make_controller(cfg.control.fallback, self.model, as_fallback=True)
         stage = StageParamProvider(self.model, mode=cfg.control.stage_params, servo_sigma_s=cfg.control.servo_sigma_s,
                                    servo_max_rate_m_s=cfg.control.servo_max_rate_m_s)
         if cfg.log.enabled:
@@ -86,7 +86,8 @@ class Service:
             command_timeout_s=self.link_cfg.command_timeout_s * (self.link_cfg.command_retries + 1),
             low_battery_frac=cfg.mission.low_battery_frac, flightlog=self.flightlog,
             telemetry=self._telemetry if cfg.zenoh is not None else None,
-            telemetry_rate_hz=cfg.mission.telemetry_rate_hz, servo_keepalive_hz=cfg.servo.keepalive_hz)
+            telemetry_rate_hz=cfg.mission.telemetry_rate_hz, servo_keepalive_hz=cfg.servo.keepalive_hz,
+            faults=cfg.faults)
         if cfg.zenoh is not None:
             self._open_zenoh()
         if self.start_mission is not None:

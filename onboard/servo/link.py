@@ -5,6 +5,10 @@ One reader thread owns the port: it opens it (``serial.serial_for_url``, so ``/d
 requests, publishes telemetry and re-opens the port when the device disappears. Callers' threads
 only write. ``close()`` joins the thread; every blocking call has a timeout.
 
+Retries: every request is idempotent (a size target, a read, a config write), so a request
+without a reply after ``retry_period_s`` is sent again with the same sequence number, until
+its reply arrives or its timeout ends; a late reply to an earlier copy completes it too.
+
 Keepalive: with ``keepalive_period_s`` set, the reader thread pings the board so that its
 250 ms watchdog stays quiet while the caller is idle. The board never acts on a ping, so a dead
 caller cannot leave a stale command running; set it to None to let the watchdog trip.
@@ -42,6 +46,7 @@ class ServoLinkConfig:
     port_url: str
     baudrate: int = 115200
     call_timeout_s: float = 0.5
+    retry_period_s: float | None = 0.05  # resend an unanswered request this often; None: never
     reconnect_period_s: float = 0.1
     keepalive_period_s: float | None = 0.1
     silence_timeout_s: float = 0.5  # no frame this long while open -> CONNECTING
@@ -53,9 +58,9 @@ class ServoLinkConfig:
         if not isinstance(self.baudrate, int) or self.baudrate <= 0:
             raise ConfigError(f"servo link: baudrate must be a positive integer, got {self.baudrate!r}")
         for name in ("call_timeout_s", "reconnect_period_s", "silence_timeout_s", "read_timeout_s",
-                     "keepalive_period_s"):
+                     "keepalive_period_s", "retry_period_s"):
             v = getattr(self, name)
-            if v is None and name == "keepalive_period_s":
+            if v is None and name in ("keepalive_period_s", "retry_period_s"):
                 continue
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(f"servo link: {name} must be a positive number of seconds, got {v!r}")
@@ -78,6 +83,7 @@ class ServoLinkCounters:
     framing_errors: int = 0  # COBS, short, overflow, version, undecodable payload
     resyncs: int = 0         # times the parser dropped bytes and resynchronised at a delimiter
     timeouts: int = 0        # requests without a reply in time
+    retries: int = 0         # requests sent again because no reply came within retry_period_s
     error_replies: int = 0
     reconnects: int = 0
     telemetry_gaps: int = 0  # STATE frames missing according to their sequence numbers
@@ -240,12 +246,19 @@ class ServoLink:
             self._seq = self._seq % 255 + 1  # 1..255; 0 is the keepalive's
             seq = self._seq
             self._pending[seq] = pending
+        wire = b"\x00" + p.encode_message(msg, seq)
+        deadline = time.monotonic() + timeout_s
+        period = self.config.retry_period_s or math.inf
         try:
-            self._write(b"\x00" + p.encode_message(msg, seq))
-            if not pending.done.wait(timeout_s):
+            self._write(wire)
+            while not pending.done.wait(min(period, max(0.0, deadline - time.monotonic()))):
+                if time.monotonic() >= deadline:
+                    with self._lock:
+                        self._counters.timeouts += 1
+                    raise LinkTimeout(f"servo link: no reply to {type(msg).__name__} within {timeout_s} s")
                 with self._lock:
-                    self._counters.timeouts += 1
-                raise LinkTimeout(f"servo link: no reply to {type(msg).__name__} within {timeout_s} s")
+                    self._counters.retries += 1
+                self._write(wire)
             if pending.error is not None:
                 raise pending.error
             return pending.reply

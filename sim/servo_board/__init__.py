@@ -7,6 +7,8 @@ from sim.servo_board.board import (
     open_board,
 )
 from sim.servo_board.mechanics import MechanicsParams, ServoMechanics
+from sim.servo_board.wire import SerialFaultConfig, load_serial_faults, serial_faults_from_mapping
 
-__all__ = ["MechanicsParams", "ServoBoardSim", "ServoCoreSim", "ServoMechanics",
-           "SharedLibServoBoard", "SimavrServoBoard", "open_board"]
+__all__ = ["MechanicsParams", "SerialFaultConfig", "ServoBoardSim", "ServoCoreSim", "ServoMechanics",
+           "SharedLibServoBoard", "SimavrServoBoard", "load_serial_faults", "open_board",
+           "serial_faults_from_mapping"]

@@ -6,13 +6,16 @@
   Python thread. ``ServoCoreSim`` is the same without thread or pty, stepped with ``step(dt)``
   (for the in-process closed-loop simulator).
 
-``pty_path`` is a symlink in a private temporary directory (or the ``pty_link`` you give) that
-points to the current /dev/pts/N; ``unplug(duration_s)`` removes the pty and re-creates it later
-at the same path, like a USB adapter being pulled out and plugged back in.
+Both boards talk to the host through a ``SerialWire`` (wire.py): ``pty_path`` is a symlink in a
+private temporary directory (or the ``pty_link`` you give) to the current /dev/pts/N; the wire
+applies the configured ``SerialFaultConfig`` (byte corruption, drops, duplicates, scheduled
+unplugs) in both directions; ``unplug(duration_s)`` removes the pty and re-creates it later at the
+same path (``replug()`` ends an open-ended unplug), like a USB adapter pulled out and plugged back.
 """
 from __future__ import annotations
 
 import abc
+import dataclasses
 import logging
 import math
 import os
@@ -30,6 +33,7 @@ from onboard.errors import LinkTimeout, RingRotorError
 from onboard.servo import protocol
 from sim.servo_board import core_lib
 from sim.servo_board.mechanics import MechanicsParams, ServoMechanics
+from sim.servo_board.wire import SerialFaultConfig, SerialWire, WireCounters
 
 log = logging.getLogger(__name__)
 
@@ -101,12 +105,14 @@ class ServoBoardSim(abc.ABC):
     kind: BoardKind
 
     def __init__(self, params: MechanicsParams | None = None, *, initial_size_m: float | None = None,
-                 pty_link: str | os.PathLike | None = None):
+                 pty_link: str | os.PathLike | None = None, faults: SerialFaultConfig | None = None):
         self._mech = ServoMechanics(params, initial_size_m)
         self._lock = threading.Lock()
         self._tmpdir = tempfile.mkdtemp(prefix="ringservo-")
         self.pty_path = str(pty_link) if pty_link else os.path.join(self._tmpdir, "ringservo")
         self._pty_ready = threading.Event()
+        self._wire = SerialWire(self.pty_path, faults, on_ready=self._on_wire)
+        self._stop_evt = threading.Event()
         self._started = False
 
     # -- the common interface ------------------------------------------------------------
@@ -121,6 +127,30 @@ class ServoBoardSim(abc.ABC):
     def set_obstruction_min_size_m(self, value: float | None) -> None:
         with self._lock:
             self._mech.set_obstruction(value)
+
+    @property
+    def faults(self) -> SerialFaultConfig:
+        return self._wire.faults
+
+    def unplug(self, duration_s: float | None = None) -> None:
+        """Close the pty now; a new one appears at ``pty_path`` after duration_s (None: at replug())."""
+        self._pty_ready.clear()
+        self._wire.request_unplug(duration_s)
+
+    def replug(self) -> None:
+        self._wire.request_replug()
+
+    def serial_counters(self) -> WireCounters:
+        """Bytes through the fault layer and what it did to them, unplugs and replugs."""
+        return dataclasses.replace(self._wire.counters, to_board=dataclasses.replace(self._wire.counters.to_board),
+                                   to_host=dataclasses.replace(self._wire.counters.to_host))
+
+    def record_sent_frames(self, maxlen: int | None = 10000) -> None:
+        """Record every frame the board sends, as it left the board (before the fault layer)."""
+        self._wire.record_sent_frames(maxlen)
+
+    def sent_frames(self) -> list[protocol.Frame]:
+        return self._wire.sent_frames()
 
     def start(self, timeout_s: float = 5.0) -> "ServoBoardSim":
         if self._started:
@@ -137,7 +167,7 @@ class ServoBoardSim(abc.ABC):
 
     def stop(self) -> None:
         self._stop()
-        self._remove_link()
+        self._wire.close()
         shutil.rmtree(self._tmpdir, ignore_errors=True)
 
     def __enter__(self) -> "ServoBoardSim":
@@ -145,10 +175,6 @@ class ServoBoardSim(abc.ABC):
 
     def __exit__(self, *exc) -> None:
         self.stop()
-
-    @abc.abstractmethod
-    def unplug(self, duration_s: float) -> None:
-        """Close the pty now; a new one appears at ``pty_path`` after duration_s."""
 
     @abc.abstractmethod
     def pulse_us(self) -> float:
@@ -160,28 +186,30 @@ class ServoBoardSim(abc.ABC):
     @abc.abstractmethod
     def _stop(self) -> None: ...
 
-    # -- pty symlink -------------------------------------------------------------------------
-    def _publish_link(self, slave_path: str) -> None:
-        tmp = f"{self.pty_path}.{os.getpid()}.tmp"
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        os.symlink(slave_path, tmp)
-        os.replace(tmp, self.pty_path)
-        log.debug("%s board: %s -> %s", self.kind, self.pty_path, slave_path)
-        self._pty_ready.set()
+    def _on_wire(self, plugged: bool) -> None:
+        (self._pty_ready.set if plugged else self._pty_ready.clear)()
 
-    def _remove_link(self) -> None:
-        try:
-            if os.path.islink(self.pty_path):
-                os.unlink(self.pty_path)
-        except OSError:
-            pass
+    def _exchange(self, rfds: list[int], timeout_s: float, wfds: list[int] = ()) -> list[int]:
+        """Wait up to timeout_s for host bytes or the given fds; flushes the host backlog.
+
+        Returns the readable fds (the wire's own fd among them when the host wrote)."""
+        wire_fd = self._wire.fileno()
+        rfds = rfds + ([wire_fd] if wire_fd is not None else [])
+        wfds = list(wfds) + ([wire_fd] if self._wire.wants_write() else [])
+        if not rfds and not wfds:
+            self._stop_evt.wait(timeout_s)
+            return []
+        readable, writable, _ = select.select(rfds, wfds, [], timeout_s)
+        if wire_fd in writable:
+            self._wire.write_to_host(b"")
+        return readable
 
 
 class SimavrServoBoard(ServoBoardSim):
-    """The real firmware under simavr; mechanics integrated in simulated time."""
+    """The real firmware under simavr; mechanics integrated in simulated time.
+
+    The host program's own pty carries the firmware's UART; a relay thread joins it to the wire.
+    """
 
     kind: BoardKind = "simavr"
 
@@ -193,6 +221,8 @@ class SimavrServoBoard(ServoBoardSim):
         self._pulse_us = 0.0
         self._last_sim_us: int | None = None
         self._last_mv = -1
+        self._uart_path: str | None = None
+        self._uart_ready = threading.Event()
 
     @staticmethod
     def available() -> bool:
@@ -208,12 +238,14 @@ class SimavrServoBoard(ServoBoardSim):
         self._proc = subprocess.Popen([str(host), str(elf)], stdin=subprocess.PIPE,
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=0)
         self._send(f"A {self._millivolts()}")
-        for target, name in ((self._read_events, "events"), (self._read_stderr, "stderr")):
+        for target, name in ((self._read_events, "events"), (self._read_stderr, "stderr"),
+                             (self._relay, "relay")):
             t = threading.Thread(target=target, name=f"simavr-board-{name}", daemon=True)
             t.start()
             self._threads.append(t)
 
     def _stop(self) -> None:
+        self._stop_evt.set()
         proc, self._proc = self._proc, None
         if proc is not None:
             self._send_to(proc, "Q")
@@ -230,17 +262,13 @@ class SimavrServoBoard(ServoBoardSim):
                 except subprocess.TimeoutExpired:
                     proc.kill()
                     proc.wait()
+        self._uart_ready.set()
         for t in self._threads:
             t.join(timeout=2.0)
         self._threads.clear()
         if proc is not None:
             for f in (proc.stdout, proc.stderr):
                 f.close()
-
-    def unplug(self, duration_s: float) -> None:
-        self._remove_link()
-        self._pty_ready.clear()
-        self._send(f"U {max(0, round(duration_s * 1000))}")
 
     def _send(self, line: str) -> None:
         if self._proc is not None:
@@ -276,44 +304,62 @@ class SimavrServoBoard(ServoBoardSim):
                     self._last_mv = mv
                     self._send_to(proc, f"A {mv}")
             elif parts[0] == b"P" and len(parts) == 2:
-                self._publish_link(parts[1].decode())
-            elif parts[0] == b"X":
-                self._remove_link()
+                self._uart_path = parts[1].decode()
+                self._uart_ready.set()
 
     def _read_stderr(self) -> None:
         for raw in self._proc.stderr:
             log.debug("servo_simavr_host: %s", raw.decode(errors="replace").rstrip())
 
+    def _relay(self) -> None:
+        """Firmware UART (the host program's pty) <-> the wire, until stop or the program exits."""
+        if not self._uart_ready.wait(10.0) or self._stop_evt.is_set() or self._uart_path is None:
+            return
+        uart = os.open(self._uart_path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            tty.setraw(uart, termios.TCSANOW)
+            self._wire.open()
+            to_uart = b""
+            while not self._stop_evt.is_set():
+                self._wire.service()
+                readable = self._exchange([uart], 0.02, [uart] if to_uart else [])
+                if uart in readable:
+                    try:
+                        self._wire.write_to_host(os.read(uart, 4096))
+                    except BlockingIOError:
+                        pass
+                    except OSError:  # the host program closed its pty: it is exiting
+                        break
+                if self._wire.fileno() in readable:
+                    to_uart += self._wire.read_from_host()
+                if to_uart:
+                    try:
+                        to_uart = to_uart[os.write(uart, to_uart):]
+                    except BlockingIOError:
+                        pass
+                    except OSError:
+                        break
+        finally:
+            os.close(uart)
+
 
 class SharedLibServoBoard(ServoBoardSim):
-    """The firmware's C core (shared library) in a real-time 400 Hz thread, bridged to a pty."""
+    """The firmware's C core (shared library) in a real-time 400 Hz thread, bridged to the wire."""
 
     kind: BoardKind = "shared-lib"
 
-    def __init__(self, params: MechanicsParams | None = None, *, initial_size_m: float | None = None,
-                 pty_link: str | os.PathLike | None = None):
-        super().__init__(params, initial_size_m=initial_size_m, pty_link=pty_link)
+    def __init__(self, params: MechanicsParams | None = None, *, initial_size_m: float | None = None, **kw):
+        super().__init__(params, initial_size_m=initial_size_m, **kw)
         self._sim = ServoCoreSim(params, initial_size_m)
         self._mech = self._sim.mechanics  # one model: the base class's accessors lock around it
         self._thread: threading.Thread | None = None
-        self._stop_evt = threading.Event()
-        self._fds: tuple[int, int] | None = None
-        self._replug_at: float | None = None
-        self._unplug_request: float | None = None
-        self._tx_pending = b""
 
     def pulse_us(self) -> float:
         with self._lock:
             return self._sim.pulse_us
 
-    def unplug(self, duration_s: float) -> None:
-        self._remove_link()
-        self._pty_ready.clear()
-        with self._lock:
-            self._unplug_request = max(0.0, duration_s)
-
     def _start(self) -> None:
-        self._open_pty()
+        self._wire.open()
         self._thread = threading.Thread(target=self._run, name="shared-lib-board", daemon=True)
         self._thread.start()
 
@@ -322,75 +368,26 @@ class SharedLibServoBoard(ServoBoardSim):
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
-        self._close_pty()
         self._sim.core.close()
-
-    def _open_pty(self) -> None:
-        master, slave = os.openpty()
-        tty.setraw(slave, termios.TCSANOW)
-        os.set_blocking(master, False)
-        self._fds = (master, slave)  # the slave stays open: no hang-up between clients
-        self._publish_link(os.ttyname(slave))
-
-    def _close_pty(self) -> None:
-        if self._fds is not None:
-            for fd in self._fds:
-                os.close(fd)
-            self._fds = None
-            self._tx_pending = b""
 
     def _run(self) -> None:
         next_t = time.monotonic()
         while not self._stop_evt.is_set():
-            self._service_plug()
-            timeout = max(0.0, next_t - time.monotonic())
-            if self._fds is not None:
-                readable, _, _ = select.select([self._fds[0]], [], [], timeout)
-                if readable:
-                    self._pump_rx()
-            else:
-                self._stop_evt.wait(timeout)
+            self._wire.service()
+            if self._exchange([], max(0.0, next_t - time.monotonic())):
+                data = self._wire.read_from_host()
+                with self._lock:
+                    self._sim.feed(data)
             now = time.monotonic()
-            if now < next_t:
-                self._pump_tx()
-                continue
+            if now >= next_t:
+                with self._lock:
+                    self._sim.tick()
+                next_t += LOOP_DT_S
+                if now - next_t > 0.1:  # overloaded: slip rather than race
+                    next_t = now
             with self._lock:
-                self._sim.tick()
-            self._pump_tx()
-            next_t += LOOP_DT_S
-            if now - next_t > 0.1:  # overloaded: slip rather than race
-                next_t = now
-
-    def _service_plug(self) -> None:
-        with self._lock:
-            request, self._unplug_request = self._unplug_request, None
-        if request is not None:
-            self._close_pty()
-            self._replug_at = time.monotonic() + request
-        if self._replug_at is not None and time.monotonic() >= self._replug_at:
-            self._replug_at = None
-            self._open_pty()
-
-    def _pump_rx(self) -> None:
-        try:
-            data = os.read(self._fds[0], 4096)
-        except (BlockingIOError, OSError):
-            return
-        with self._lock:
-            self._sim.feed(data)
-
-    def _pump_tx(self) -> None:
-        with self._lock:
-            self._tx_pending += self._sim.read_tx()
-        if self._fds is None:
-            self._tx_pending = b""  # unplugged: the bytes go nowhere
-        elif self._tx_pending:
-            try:
-                n = os.write(self._fds[0], self._tx_pending)
-                self._tx_pending = self._tx_pending[n:]
-            except (BlockingIOError, OSError):
-                if len(self._tx_pending) > 65536:  # nobody reads: drop like a full UART buffer
-                    self._tx_pending = b""
+                tx = self._sim.read_tx()
+            self._wire.write_to_host(tx)
 
 
 def open_board(kind: Literal["auto", "simavr", "shared-lib"] = "auto", **kw) -> ServoBoardSim:

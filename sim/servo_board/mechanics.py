@@ -5,7 +5,8 @@ gap closed against one spring. Winding a cord length x shortens every gap by x/4
 L = L_max - x/4 (x > 0). At L_max the springs are relaxed (x <= 0 is slack cord). Every spring
 carries the cord tension T = k (L_max - L); the servo sees the load torque T * r.
 
-Servo (continuous rotation): speed command c = (pulse - neutral)/span in [-1, 1], + winds;
+Servo (continuous rotation): speed command c = (pulse - neutral)/span in [-1, 1], + winds,
+zero within the dead band around neutral;
 no-load speed c * w0 reached with a first-order lag; winding is limited by the torque-speed
 line w <= w0 (1 - tau_load / tau_stall). An obstruction of width w (a grasped object) stops the
 contraction at L = w: the servo stalls, pressing with a torque proportional to its command
@@ -37,6 +38,7 @@ class MechanicsParams:
     servo_lag_s: float = 0.005             # speed-loop lag inside the servo
     pulse_neutral_us: float = 1500.0
     pulse_span_us: float = 500.0
+    pulse_deadband_us: float = 3.0         # no motion within +-3 us of neutral (DS-series datasheets)
     full_grip_command: float = 0.25        # command at which a stalled servo gives full torque
     cord_slack_max_m: float = 0.05
     sensor_adc_at_min: float = 102.0       # potentiometer: 0.5 V at S size (AVCC 5 V)
@@ -110,7 +112,7 @@ class ServoMechanics:
     def step(self, dt_s: float, pulse_us: float) -> None:
         """Advance by dt_s with the given servo pulse width (<= 0: no pulse)."""
         p = self.params
-        if pulse_us > 0:
+        if pulse_us > 0 and abs(pulse_us - p.pulse_neutral_us) > p.pulse_deadband_us:
             self.command = max(-1.0, min(1.0, (pulse_us - p.pulse_neutral_us) / p.pulse_span_us))
         else:
             self.command = 0.0

@@ -6,9 +6,8 @@
  *   length-sensor voltage injected into ADC0; simulated time paced to the wall clock.
  * Line protocol with the mechanics model (stdin -> host, stdout -> model):
  *   in  "A <mV>"      set ADC0 to <mV> millivolts (AVCC = 5000 mV)
- *   in  "U <ms>"      unplug: close the pty now, open a new one after <ms> of wall time
  *   in  "Q"           quit
- *   out "P <path>"    a pty slave is ready at <path>;  "X": the pty went away
+ *   out "P <path>"    the UART's pty slave is ready at <path>;  "X": the pty went away (exit)
  *   out "S <sim_us> <pulse_ns>"  every 1 ms of simulated time: last pulse width (0: none for 100 ms)
  * simavr's own console output is redirected to stderr. Exits on stdin EOF, on SIGTERM/SIGINT and
  * when its parent process dies. */
@@ -42,7 +41,6 @@ static volatile sig_atomic_t stop_requested;
 static struct {
     avr_t *avr;
     int master, slave, out_fd;
-    uint64_t replug_at_ns;
     uint8_t to_pty[8192];
     size_t to_pty_len;
     uint8_t from_pty[256];
@@ -173,9 +171,6 @@ static void handle_command(char *line)
     unsigned long v;
     if (sscanf(line, "A %lu", &v) == 1) {
         avr_raise_irq(g.adc0, (uint32_t)v);
-    } else if (sscanf(line, "U %lu", &v) == 1) {
-        pty_close();
-        g.replug_at_ns = now_ns() + (uint64_t)v * 1000000ull;
     } else if (line[0] == 'Q') {
         stop_requested = 1;
     } else if (line[0]) {
@@ -261,10 +256,6 @@ static void service_io(int64_t timeout_ns)
         } else if (n < 0 && errno == EPIPE) {
             stop_requested = 1;
         }
-    }
-    if (g.replug_at_ns && now_ns() >= g.replug_at_ns) {
-        g.replug_at_ns = 0;
-        pty_open();
     }
     feed_uart();
 }

@@ -57,25 +57,6 @@ def test_that_an_out_of_range_target_gets_an_error_reply_and_nothing_moves(board
     assert link.counters().error_replies == 3
 
 
-def test_that_garbage_truncated_and_corrupted_frames_are_rejected_counted_and_change_nothing(board, link):
-    before = link.wait_state().state
-    wire = p.encode_message(p.SetTarget(300_000), 77)
-    corrupted = bytearray(wire)
-    corrupted[5] ^= 0x10
-    link.send_raw(b"\x00" + bytes(corrupted))                    # CRC error
-    link.send_raw(b"\x00" + wire[:7] + b"\x00")                  # truncated: CRC error
-    link.send_raw(b"\x00" + bytes(range(1, 101)) + b"\x00")      # garbage: overflow
-    link.send_raw(b"\x00\x05\x11\x00")                            # malformed COBS
-    assert link.ping() < 0.5  # the parser resynchronised
-    time.sleep(0.3)
-    after = link.wait_state().state
-    assert after.rx_crc_errors - before.rx_crc_errors == 2
-    assert after.rx_framing_errors - before.rx_framing_errors == 2
-    assert after.target_um == before.target_um
-    assert abs(after.size_um - before.size_um) <= 200
-    assert abs(board.size_m() - 0.414) < 1e-4
-
-
 def test_that_the_watchdog_holds_the_size_and_resumes_when_frames_return(board, make_link):
     link = make_link(keepalive_period_s=None)
     link.set_target_size_m(0.30)
@@ -85,7 +66,8 @@ def test_that_the_watchdog_holds_the_size_and_resumes_when_frames_return(board, 
     time.sleep(0.6)
     later = link.wait_state().state
     assert later.watchdog_hold and later.target_um == held.target_um
-    assert abs(later.size_um - held.target_um) < 1000
+    # stopped from full speed: at most the overshoot below the hold, never above it (no opening)
+    assert -2000 < later.size_um - held.target_um <= 200, (later.size_um, held.target_um)
     assert board.size_m() < 0.414 - 0.003  # never opened on its own
     link.ping()
     resumed = link.wait_state(predicate=lambda s: not s.watchdog_hold).state

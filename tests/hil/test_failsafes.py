@@ -1,0 +1,117 @@
+"""Failsafes in HIL: the onboard service, the simulated vehicle and the ground station as real
+processes (sim/hil.py). See docs/safety.md for the table of faults and behaviours."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from sim.hil import REPO_ROOT, HilRig, RigConfig, toml_dump
+
+pytestmark = pytest.mark.hil
+
+
+def _mission(tmp_path, name: str, steps: list[dict]) -> str:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(toml_dump({"schema_version": 1, "mission_id": name, "steps": steps}))
+    return str(path)
+
+
+def _wait(predicate, timeout_s: float, what: str, period_s: float = 0.05):
+    deadline = time.monotonic() + timeout_s
+    last = None
+    while time.monotonic() < deadline:
+        last = predicate()
+        if last:
+            return last
+        time.sleep(period_s)
+    pytest.fail(f"timed out after {timeout_s:.0f} s waiting for {what} (last: {last!r})")
+
+
+def _flying(st: dict) -> bool:
+    return st.get("armed") and st.get("mode") == "OFFBOARD" and st["pos_enu_m"][2] > 0.8
+
+
+def test_that_a_forced_nmpc_failure_hands_over_to_the_fallback_in_the_same_period(tmp_path):
+    from onboard.service.flightlog import read_flight_log
+
+    mission = _mission(tmp_path, "hover-morph", [
+        {"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 4.0},
+        {"type": "morph", "size_m": 0.30}, {"type": "hold", "duration_s": 2.0}, {"type": "land"}])
+    cfg = RigConfig(workdir=tmp_path / "rig", zenoh=False, servo_board="shared-lib", mission=mission,
+                    exit_when_done=True, duration_s=90,
+                    service={"faults": {"nmpc_failure_after_s": 4.0, "nmpc_failure_steps": 50}})
+    with HilRig(cfg) as rig:
+        assert rig.service.wait(120) == 0, rig.service.output()
+        final = rig.sim_status()
+    assert not final["crashed"] and final["on_ground"]
+    log = read_flight_log(rig.flight_logs()[-1])
+    solver = log["/solver"].messages
+    controllers = [m["controller"] for m in solver]
+    first_fb = controllers.index("lqr")
+    # the NMPC degraded (shifted previous solution) for a few steps, then the fallback took over
+    statuses = [m["status"] for m in solver[first_fb - 5:first_fb]]
+    assert statuses[-3:] == ["degraded"] * 3, statuses
+    assert all(c == "lqr" for c in controllers[first_fb:])
+    # the setpoint stream never paused: commands every period across the hand-over
+    t_cmd = log["/commands"].t_s
+    t_switch = solver[first_fb]["t_s"]
+    around = t_cmd[(t_cmd > t_switch - 0.5) & (t_cmd < t_switch + 0.5)]
+    assert np.max(np.diff(around)) < 0.03
+    events = [m["kind"] for m in log["/events"].messages]
+    assert "fault_injected" in events and "fallback" in events
+
+
+def test_that_killing_the_onboard_service_in_flight_makes_the_autopilot_hold_then_land(tmp_path):
+    cfg = RigConfig(workdir=tmp_path / "rig", zenoh=False, servo_board="shared-lib", autostart="builtin",
+                    sim={"offboard": {"loss_timeout_s": 0.5, "hold_time_s": 3.0}})
+    with HilRig(cfg) as rig:
+        _wait(lambda: _flying(rig.sim_status()), 30, "the vehicle to fly in offboard")
+        time.sleep(1.0)
+        os.killpg(rig.service.proc.pid, signal.SIGKILL)   # a crash: no goodbye, the stream just stops
+        t_kill = time.monotonic()
+        hold = _wait(lambda: (s := rig.sim_status())["mode"] == "AUTO_LOITER" and s, 3, "the failsafe hold")
+        assert time.monotonic() - t_kill < 1.5
+        pos_hold = np.array(hold["pos_enu_m"])
+        time.sleep(1.5)
+        st = rig.sim_status()
+        assert st["mode"] == "AUTO_LOITER" and np.linalg.norm(np.array(st["pos_enu_m"]) - pos_hold) < 0.3
+        _wait(lambda: rig.sim_status()["mode"] == "AUTO_LAND", 6, "the failsafe landing")
+        final = _wait(lambda: (s := rig.sim_status())["on_ground"] and not s["armed"] and s, 25, "landed, disarmed")
+        assert not final["crashed"]
+
+
+def test_that_losing_the_ground_station_mid_mission_finishes_the_segment_then_holds(tmp_path):
+    mission = _mission(tmp_path, "long-goto", [
+        {"type": "takeoff", "altitude_m": 1.0},
+        {"type": "goto", "pos_enu_m": [2.0, 0.0, 1.0], "speed_m_s": 0.4},
+        {"type": "goto", "pos_enu_m": [0.0, 0.0, 1.0], "speed_m_s": 0.4},
+        {"type": "land"}])
+    cfg = RigConfig(workdir=tmp_path / "rig", servo_board="shared-lib",
+                    service={"mission": {"gs_loss_timeout_s": 1.0}})
+    with HilRig(cfg) as rig:
+        gs = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "mission", "run", "rr1", mission,
+                               "--zenoh-connect", rig.zenoh_endpoint, "--gs-name", "gs-test"], cwd=REPO_ROOT,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        try:
+            # lose the ground station while the first goto is under way
+            _wait(lambda: rig.sim_status()["pos_enu_m"][0] > 0.5, 40, "the first goto to be under way")
+            os.killpg(gs.pid, signal.SIGKILL)
+        finally:
+            gs.wait(10)
+        # the segment is finished (the vehicle reaches x = 2) and then it holds there: it neither
+        # flies the next goto back nor lands
+        _wait(lambda: rig.sim_status()["pos_enu_m"][0] > 1.9, 20, "the segment to be finished")
+        time.sleep(6.0)
+        st = rig.sim_status()
+        assert st["armed"] and not st["on_ground"]
+        assert abs(st["pos_enu_m"][0] - 2.0) < 0.15 and abs(st["pos_enu_m"][2] - 1.0) < 0.15
+        rig.stop_service()
+        status = rig.service_status()
+    assert status["mission"] == "aborted"
+    assert any(e["kind"] == "gs_lost" for e in status["events"])
