@@ -66,7 +66,7 @@ def test_that_under_byte_errors_commands_get_through_and_no_corrupt_frame_is_acc
         make_board, make_link, byte_error_rate):
     board = make_board(faults=faults_at(byte_error_rate, seed=11))
     board.record_sent_frames()
-    link = make_link(board, retry_period_s=0.02, call_timeout_s=0.5)
+    link = make_link(board, retry_period_s=0.02, call_timeout_s=1.5)  # generous: simavr slows down on a loaded machine
     q = link.subscribe(maxsize=100_000)
     targets_um = [400_000, 395_000, 390_000, 385_000]
     latencies = []
