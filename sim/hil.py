@@ -69,6 +69,12 @@ class Proc:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
+    def ps(self):
+        """A psutil handle (CPU, memory; ``children()`` finds e.g. the simavr host program)."""
+        import psutil
+
+        return psutil.Process(self.proc.pid)
+
     def output(self, tail: int = 4000) -> str:
         self._log.flush()
         return self.log_path.read_text(errors="replace")[-tail:]

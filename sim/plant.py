@@ -7,7 +7,8 @@ serial: those endpoints sit on top of it.
 
 The size either follows the paper's first-order servo model internally
 (dL/dt = (L_ref - L) / sigma, rate-limited), or comes from an external source (the simulated
-servo board's mechanics) through ``size_source``.
+servo board's mechanics) through ``size_source``. The internal model stops at
+:meth:`Plant.set_size_obstruction_m` (a grasped object) and freezes while ``size_stuck`` (fault).
 """
 from __future__ import annotations
 
@@ -86,6 +87,8 @@ class Plant:
         self._size_source = size_source
         self.size_m = float(initial_size_m if initial_size_m is not None else self.model.size_max_m)
         self.size_target_m = self.size_m
+        self.size_obstruction_m: float | None = None   # internal size model: a grasped object stops it here
+        self.size_stuck = False                        # internal size model: the servo does not move (fault)
         self.payload: Payload | None = None
         self.motor_scale = np.ones(4)   # thrust efficiency per motor (fault injection)
         self.f_ext_enu_n = np.asarray(self.config.f_ext_enu_n, dtype=float)
@@ -113,6 +116,15 @@ class Plant:
 
     def set_size_target_m(self, size_m: float) -> None:
         self.size_target_m = self.model.check_size(size_m)
+
+    def set_size_obstruction_m(self, min_m: float | None) -> None:
+        """Lowest size the internal size model can reach (an object in the ring); None clears it.
+        An external ``size_source`` (the servo board) takes its own obstruction instead."""
+        if min_m is not None and not math.isfinite(min_m):
+            raise ValueError(f"size obstruction must be finite or None, got {min_m!r}")
+        self.size_obstruction_m = None if min_m is None else float(min_m)
+        if self.size_obstruction_m is not None and self._size_source is None:
+            self.size_m = min(max(self.size_m, self.size_obstruction_m), self.model.size_max_m)
 
     def attach_payload(self, payload: Payload | None) -> None:
         self.payload = payload
@@ -145,10 +157,13 @@ class Plant:
         if self._size_source is not None:
             self.size_m = float(self._size_source())
             return
+        if self.size_stuck:
+            return
         cfg = self.config
         rate = (self.size_target_m - self.size_m) / cfg.servo_sigma_s
         rate = max(-cfg.servo_max_rate_m_s, min(cfg.servo_max_rate_m_s, rate))
-        self.size_m = float(np.clip(self.size_m + rate * dt, self.model.size_min_m, self.model.size_max_m))
+        lo = max(self.model.size_min_m, self.size_obstruction_m or 0.0)
+        self.size_m = float(np.clip(self.size_m + rate * dt, lo, self.model.size_max_m))
 
     def step(self, dt_s: float | None = None) -> PlantState:
         dt = self.config.dt_s if dt_s is None else dt_s

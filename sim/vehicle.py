@@ -2,9 +2,10 @@
 
 Truth plant at ≥ 500 Hz (sleep-until pacing on the monotonic clock, overruns counted), battery,
 the PX4-like autopilot on MAVLink/UDP (onboard 14540, ground station 14550 by default), optional
-simulated servo board on a pty, timed faults. A JSON status file (--status-file) carries the
-bound ports, the pty path and the live state, so tests and the onboard service can find them.
-Stops cleanly on SIGINT/SIGTERM.
+simulated servo board on a pty, an optional world (sim/world.py: gaps are solid, objects can be
+captured and released), timed faults. A JSON status file (--status-file) carries the bound
+ports, the pty path and the live state, so tests and the onboard service can find them.
+A collision marks the run failed (status ``failed``, exit code 1). Stops cleanly on SIGINT/SIGTERM.
 """
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ from sim.autopilot.faults import FaultSchedule
 from sim.autopilot.server import MavlinkServer, Snapshot
 from sim.battery import Battery, PowerModel
 from sim.plant import Plant, PlantConfig
+from sim.world import World, load_world
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +70,10 @@ class SimVehicle:
         self.steps = 0
         self.overruns = 0
         self.max_lateness_s = 0.0
+        self.nonfinite_commands = 0
+        self.world: World | None = None
+        self.failures: list[str] = []
+        self._object_states: list[str] = []
         self._stop = threading.Event()
 
     # ------------------------------------------------------------- lifecycle
@@ -94,6 +100,10 @@ class SimVehicle:
         x = self.plant.x.copy()
         x[6:10] = _yaw_quat(c.sim.initial_yaw_enu_rad)
         self.plant.x = x
+        if c.world.file:
+            self.world = World(load_world(c.world.file), self.model)
+            self.world.attach(self.plant, self.board.set_obstruction_min_size_m if self.board is not None else None)
+            self._object_states = [o.state for o in self.world.objects]
         self.faults = FaultSchedule(c.faults, c.sim.seed)
         self.estimator = EstimateSource(c.estimate, c.sim.seed)
         self.battery = Battery(c.battery, PowerModel(c.battery.power, self.model.size_min_m, self.model.size_max_m))
@@ -107,7 +117,15 @@ class SimVehicle:
                                                    m.component_id, self.faults, key, link_id, c.signing.allow_unsigned)
             except OSError as exc:
                 raise ConfigError(f"mavlink.{name}_bind_port: cannot bind {m.bind_host}:{port}: {exc.strerror}") from None
-        self.server = MavlinkServer(c, self.autopilot, self.endpoints)
+        self.server = MavlinkServer(c, self.autopilot, self.endpoints,
+                                    set_size=self._set_size_normalised if self.board is None else None)
+
+    def _set_size_normalised(self, value: float) -> float:
+        """DO_SET_ACTUATOR without a servo board: -1 = S, +1 = L, through the plant's size model."""
+        m = self.model
+        size = m.size_min_m + (value + 1.0) / 2.0 * (m.size_max_m - m.size_min_m)
+        self.plant.set_size_target_m(size)
+        return size
 
     def close(self) -> None:
         if self.status_file is not None and self.steps:
@@ -154,8 +172,12 @@ class SimVehicle:
             else:
                 time.sleep(-lateness)
 
+    @property
+    def failed(self) -> bool:
+        return bool(self.failures)
+
     def tick(self) -> None:
-        """One physics step: MAVLink in/out, autopilot, plant, battery."""
+        """One physics step: MAVLink in/out, autopilot, plant, world, battery."""
         now = self.steps * self.dt_s
         truth = self.plant.state()
         est = self.estimator.push(truth)
@@ -165,13 +187,60 @@ class SimVehicle:
                         _tilt_rad(truth.quat_wxyz), self.plant.thrust_cmd_n.copy())
         self.server.step(snap)
         self.plant.motor_scale = self.faults.motor_scale(now)
+        self.plant.size_stuck = self.faults.servo_stuck(now)
         thrusts = self.autopilot.update(now, self.dt_s, est, truth.on_ground, truth.crashed, truth.size_m,
                                         self.battery.depleted)
-        self.plant.set_thrust_command_n(thrusts)
+        if not np.all(np.isfinite(thrusts)):   # never reached so far; motors keep the last command
+            self.nonfinite_commands += 1
+            log.error("autopilot produced non-finite thrusts %s; keeping the previous command", thrusts)
+        else:
+            self.plant.set_thrust_command_n(thrusts)
         truth = self.plant.step()
+        if self.world is not None:
+            self._world_step(now)
         self.battery.step(self.dt_s, self.battery.power.power_w(truth.thrusts_n, truth.size_m,
                                                                 motors_on=self.autopilot.armed))
         self.steps += 1
+
+    def _world_step(self, now_s: float) -> None:
+        w = self.world
+        seen = len(w.collisions)
+        w.step(self.plant)
+        for c in w.collisions[seen:]:
+            text = f"collision: {c.what}"
+            self.failures.append(f"{text} at t={c.t_s:.2f} s, pos {[round(v, 3) for v in c.pos_enu_m]}, "
+                                 f"size {c.size_m:.3f} m")
+            log.warning("world: %s", self.failures[-1])
+            self.autopilot._event(2, text)
+            if self.cfg.world.crash_on_collision:
+                self.autopilot.terminate(f"{text}: motors stopped")
+        for i, o in enumerate(w.objects):
+            if o.state != self._object_states[i]:
+                self._object_states[i] = o.state
+                verb = {"held": "captured", "falling": "released", "resting": "resting"}.get(o.state, o.state)
+                self.autopilot._event(6, f"object {o.name} {verb}")
+
+    def world_status(self) -> dict | None:
+        w = self.world
+        if w is None:
+            return None
+
+        def num(v: float):
+            return round(v, 4) if math.isfinite(v) else None
+
+        return {
+            "name": w.config.name,
+            "collisions": len(w.collisions),
+            "collision_log": [{"t_s": round(c.t_s, 3), "what": c.what, "pos_enu_m": [round(v, 3) for v in c.pos_enu_m],
+                               "size_m": round(c.size_m, 4)} for c in w.collisions[-10:]],
+            "min_clearance_m": {r.name: num(r.min_clearance_m) for r in w.gap_records.values()},
+            "objects": {o.name: {"state": o.state, "captured": o.state == "held",
+                                 "pos_enu_m": o.pos_enu_m.round(4).tolist(),
+                                 "contact_size_m": None if o.contact_size_m is None else round(o.contact_size_m, 4)}
+                        for o in w.objects},
+            "payload": self.plant.payload.name if self.plant.payload is not None else None,
+            "obstruction_min_size_m": w.obstruction_min_size_m,
+        }
 
     # ---------------------------------------------------------------- status
     def status(self) -> dict:
@@ -195,6 +264,13 @@ class SimVehicle:
             "vel_enu_m_s": truth.vel_enu_m_s.round(4).tolist(),
             "tilt_deg": round(math.degrees(_tilt_rad(truth.quat_wxyz)), 2),
             "thrusts_n": truth.thrusts_n.round(4).tolist(),
+            "thrust_cmd_n": self.plant.thrust_cmd_n.round(4).tolist(),
+            "thrusts_nominal_n": self.plant.thrusts_n.round(4).tolist(),   # what healthy rotors would give
+            "motor_scale": self.plant.motor_scale.round(4).tolist(),
+            "mass_kg": round(self.plant.mass_kg, 4),
+            "estimate_valid": not self.faults.estimate_dropout(self.steps * self.dt_s),
+            "faults_active": sorted({f.kind for f in self.faults.faults if f.active(self.steps * self.dt_s)}),
+            "size_target_m": round(self.plant.size_target_m, 4),
             "motor_outputs": self.server.motor_outputs(self.plant.thrust_cmd_n).round(4).tolist(),
             "size_m": round(truth.size_m, 4),
             "offboard_setpoint": ap.setpoint.kind.value if ap.setpoint else None,
@@ -203,7 +279,11 @@ class SimVehicle:
             "counters": self.server.counters(),
             "commands_received": self.server.commands_received,
             "loop": {"steps": self.steps, "overruns": self.overruns,
-                     "max_lateness_ms": round(self.max_lateness_s * 1000, 3)},
+                     "max_lateness_ms": round(self.max_lateness_s * 1000, 3),
+                     "nonfinite_commands": self.nonfinite_commands},
+            "world": self.world_status(),
+            "failed": self.failed,
+            "failures": self.failures[-10:],
         }
 
     def _write_status(self, stopped: bool = False) -> None:
@@ -219,6 +299,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help="sim vehicle TOML (default: built-in defaults)")
     p.add_argument("--status-file", metavar="FILE", help="write ports, pty path and live state here (JSON)")
     p.add_argument("--faults", metavar="FILE", help="TOML with [[faults]] tables, added to the config's")
+    p.add_argument("--world", metavar="FILE", help="world TOML (or a name in sim/worlds/); overrides [world] file")
     p.add_argument("--servo-board", choices=["none", "auto", "simavr", "shared-lib"],
                    help="simulated servo board (default: the config's sim.servo_board)")
     p.add_argument("--onboard-url", metavar="[udp:]HOST:PORT", help="where onboard MAVLink goes (127.0.0.1:14540)")
@@ -255,6 +336,8 @@ def config_with_overrides(args) -> SimVehicleConfig:
         cfg = msgspec.structs.replace(cfg, sim=msgspec.structs.replace(cfg.sim, servo_board=args.servo_board))
     if args.faults:
         cfg = msgspec.structs.replace(cfg, faults=[*cfg.faults, *load_faults(args.faults)])
+    if args.world:
+        cfg = msgspec.structs.replace(cfg, world=msgspec.structs.replace(cfg.world, file=args.world))
     return cfg
 
 
@@ -270,4 +353,6 @@ def run(args) -> int:
                 signal.signal(s, handler)
         print(f"ringrotor-sim vehicle: stopped after {vehicle.steps * vehicle.dt_s:.1f} s, "
               f"{vehicle.overruns} overruns", flush=True)
-    return 0
+        for failure in vehicle.failures:
+            print(f"ringrotor-sim vehicle: FAILED: {failure}", flush=True)
+    return 1 if vehicle.failed else 0

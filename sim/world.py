@@ -13,7 +13,9 @@ loop or the real-time sim vehicle alike).
   known spot (held from above, so the vehicle can rise around it from below) or resting on the
   floor. Capture: while the object's footprint (its cross-section at the ring's plane) lies inside
   the ring's opening, contracting until the opening touches it captures it: the servo stalls at
-  footprint + 2 rim_width (:class:`ObstructableServo`), the plant carries it as a
+  footprint + 2 rim_width (:class:`ObstructableServo` from :meth:`World.make_plant`, the plant's
+  own size model via :meth:`Plant.set_size_obstruction_m`, or a servo board's
+  ``set_obstruction_min_size_m`` given to :meth:`World.attach`), the plant carries it as a
   :class:`~onboard.model.Payload`. Opening the ring past the contact size drops it: it falls and
   rests on the floor.
 - **Config:** versioned TOML (``sim/worlds/*.toml``), see :func:`load_world`.
@@ -372,6 +374,15 @@ class World:
         self.gap_records = {g.name: GapRecord(g.name) for g in config.gaps}
         self.collisions: list[Collision] = []
         self.servo: ObstructableServo | None = None
+        self._set_obstruction = None          # callable(min_size_m | None), see attach()
+        self._obstruction_sent: float | None = None
+
+    def attach(self, plant: Plant, set_obstruction=None) -> None:
+        """Use an existing plant: captures stall ``set_obstruction(min_size_m | None)`` (e.g. a
+        servo board's ``set_obstruction_min_size_m``), by default the plant's own size model."""
+        self.servo = None
+        self._set_obstruction = set_obstruction or plant.set_size_obstruction_m
+        self._obstruction_sent = None
 
     # ------------------------------------------------------------------ plant
     def make_plant(self, plant_config: PlantConfig | None = None, initial_pos_enu_m=(0.0, 0.0, 0.0),
@@ -396,8 +407,7 @@ class World:
         s = plant.state()
         rot = quat_to_rot(s.quat_wxyz)
         self._objects_step(plant, s, rot)
-        if self.servo is not None:
-            self.servo.min_size_m = self.obstruction_min_size_m
+        self._sync_obstruction(plant)
         rim = rim_boxes(s.pos_enu_m, rot, s.size_m, self.rim_width_m, self.config.vehicle)
         radius = math.hypot(s.size_m / 2 * math.sqrt(2), self.config.vehicle.thickness_m / 2 + abs(
             self.config.vehicle.z_centre_m))
@@ -414,8 +424,17 @@ class World:
             if c <= 0.0:
                 self._collide(s, f"gap {gap.name}")
         for o in self.objects:
-            if o.state in ("placed", "resting") and any(obb_overlap(r, o.obb()) for r in rim):
+            # an object inside the opening is pushed by the rim (or captured), not collided with
+            if o.state in ("placed", "resting") and not o.inside and any(obb_overlap(r, o.obb()) for r in rim):
                 self._collide(s, f"object {o.name}")
+
+    def _sync_obstruction(self, plant: Plant) -> None:
+        min_size = self.obstruction_min_size_m
+        if self.servo is not None:
+            self.servo.min_size_m = min_size
+        elif min_size != self._obstruction_sent:
+            (self._set_obstruction or plant.set_size_obstruction_m)(min_size)
+            self._obstruction_sent = min_size
 
     def _collide(self, s, what: str) -> None:
         if not self.collisions or self.collisions[-1].what != what or s.t_s - self.collisions[-1].t_s > 0.1:

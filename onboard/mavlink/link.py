@@ -8,6 +8,11 @@
   autopilot's offboard failsafe fires.
 - Commands (arm, modes, land, kill) use COMMAND_LONG with ACK matching, retries and timeouts.
 - Every blocking call takes ``timeout_s``; :meth:`MavlinkLink.close` joins the thread.
+- Bad input: UDP datagrams are parsed one by one (:mod:`onboard.mavlink.wire`); bad CRCs,
+  unknown message ids, oversized datagrams and undecodable bytes are dropped and counted; state
+  messages with NaN/inf fields or an invalid quaternion are refused (``rejected_values``) and
+  never become the estimate. On ``udpin:`` only the address the autopilot's HEARTBEAT came from
+  gets our traffic (not every sender pymavlink heard from).
 """
 from __future__ import annotations
 
@@ -30,6 +35,7 @@ from onboard.frames import (
 )
 from onboard.mavlink.config import MavlinkLinkConfig
 from onboard.mavlink.signing import SigningMAVLink
+from onboard.mavlink.wire import DatagramTooLarge, bad_kind, finite, parse_datagram
 from onboard.mavlink.px4 import (
     KILL_MAGIC, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED, FlightMode, LandedState,
 )
@@ -37,6 +43,7 @@ from onboard.mavlink.px4 import (
 log = logging.getLogger(__name__)
 
 MAV_RESULT_IN_PROGRESS = 5
+_RESTART_JUMP_S = 1.0        # the autopilot's clock going back more than this: it restarted
 _ODOMETRY_PREFERRED_S = 0.2   # LOCAL_POSITION_NED+ATTITUDE_QUATERNION are used only without ODOMETRY
 
 
@@ -91,10 +98,18 @@ class LinkStats:
     tx_messages: int = 0
     bad_crc: int = 0
     bad_data: int = 0
+    unknown_msgid: int = 0
+    oversized: int = 0                       # datagrams over wire.MAX_DATAGRAM_BYTES
+    rejected_values: int = 0                 # state messages with NaN/inf/invalid fields
+    handler_errors: int = 0
     lost_messages: int = 0                   # from gaps in the sender's sequence numbers
+    reordered_messages: int = 0              # arrived after a newer one
+    stale_states: int = 0                    # state messages older than the current estimate (dropped)
     signing_bad_signature: int = 0
     signing_rejected: int = 0                # unsigned (or bad-signature) messages dropped
     last_heard_age_s: float = math.inf       # since the last autopilot message
+    state_age_s: float = math.inf            # since the newest state estimate was received
+    state_delay_s: float = math.nan          # its transport delay above the smallest seen (clock offset unknown)
     named_values: dict[str, int] = field(default_factory=dict)   # NAMED_VALUE_INT from the autopilot
 
 
@@ -144,6 +159,7 @@ class MavlinkLink:
         self._last_heartbeat_rx_s = -math.inf
         self._last_seq: dict[tuple[int, int], int] = {}
         self._stats = LinkStats()
+        self._min_offset_s = math.inf       # min over estimates of t_rx_s - t_autopilot_s
         self._t0 = time.monotonic()
         self._rejected = 0
 
@@ -206,7 +222,12 @@ class MavlinkLink:
 
     def stats(self) -> LinkStats:
         s = replace(self._stats, named_values=dict(self._stats.named_values))
-        s.last_heard_age_s = time.monotonic() - self._last_heard_s
+        now = time.monotonic()
+        s.last_heard_age_s = now - self._last_heard_s
+        est = self._estimate
+        if est is not None:
+            s.state_age_s = now - est.t_rx_s
+            s.state_delay_s = est.t_rx_s - est.t_autopilot_s - self._min_offset_s
         if self._conn is not None:
             s.signing_bad_signature = self._conn.mav.signing.badsig_count
             s.signing_rejected = self._rejected
@@ -349,30 +370,55 @@ class MavlinkLink:
                 break
             if not ready:
                 continue
-            try:
-                data = conn.recv(4096)
-            except OSError as exc:
-                log.debug("recv failed: %s", exc)
-                continue
-            if not data:
-                continue
-            with self._lock:
-                try:
-                    msgs = conn.mav.parse_buffer(data) or []
-                except mavlink2.MAVError:
-                    self._stats.bad_data += 1
-                    continue
-            for msg in msgs:
+            for msg in self._read(conn):
                 try:
                     self._handle(msg)
                 except Exception:
+                    self._stats.handler_errors += 1
                     log.exception("error decoding %s", msg.get_type())
+
+    def _read(self, conn) -> list:
+        """Messages from one read: a whole datagram on UDP (parsed on its own), bytes on serial."""
+        udp = isinstance(conn, mavutil.mavudp)
+        try:
+            if udp:
+                data, addr = conn.port.recvfrom(65535)
+            else:
+                data, addr = conn.recv(4096), None
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError as exc:
+            log.debug("recv failed: %s", exc)
+            return []
+        if not data:
+            return []
+        with self._lock:
+            try:
+                msgs = parse_datagram(conn.mav, data) if udp else conn.mav.parse_buffer(data) or []
+            except DatagramTooLarge:
+                self._stats.oversized += 1
+                return []
+            except mavlink2.MAVError:
+                self._stats.bad_data += 1
+                return []
+        if udp and getattr(conn, "udp_server", False) and any(self._from_autopilot(m) for m in msgs):
+            conn.clients = {addr}                    # our traffic goes to the autopilot only
+            conn.clients_last_alive = {addr: time.time()}
+        return msgs
+
+    def _from_autopilot(self, msg) -> bool:
+        """The autopilot's HEARTBEAT (state messages with refused values do not count)."""
+        return (msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == self.config.target_system
+                and msg.get_srcComponent() == self.config.target_component)
 
     def _handle(self, msg) -> None:
         mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            if "CRC" in str(getattr(msg, "reason", "")):
+        kind = bad_kind(msg)
+        if kind is not None:
+            if kind == "crc":
                 self._stats.bad_crc += 1
+            elif kind == "unknown":
+                self._stats.unknown_msgid += 1
             else:
                 self._stats.bad_data += 1
             return
@@ -389,9 +435,16 @@ class MavlinkLink:
 
     def _count_seq(self, src: tuple[int, int], seq: int) -> None:
         last = self._last_seq.get(src)
-        if last is not None:
-            self._stats.lost_messages += (seq - last - 1) % 256
-        self._last_seq[src] = seq
+        if last is None:
+            self._last_seq[src] = seq
+            return
+        step = (seq - last) % 256
+        if 0 < step < 128:
+            self._stats.lost_messages += step - 1
+            self._last_seq[src] = seq
+        elif step:          # behind the newest: a late (reordered) one, counted as lost before
+            self._stats.reordered_messages += 1
+            self._stats.lost_messages = max(0, self._stats.lost_messages - 1)
 
     # message handlers: _on_<type>(msg, t_rx_s)
     def _on_heartbeat(self, msg, now: float) -> None:
@@ -417,21 +470,35 @@ class MavlinkLink:
     def _on_odometry(self, msg, now: float) -> None:
         if msg.frame_id != mavlink2.MAV_FRAME_LOCAL_NED:
             return
+        if not finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed, msg.yawspeed,
+                      list(msg.q), msg.time_usec):
+            self._stats.rejected_values += 1
+            return
         q_ned_frd = np.array(msg.q, dtype=float)
         vel = np.array([msg.vx, msg.vy, msg.vz])
-        if msg.child_frame_id == mavlink2.MAV_FRAME_BODY_FRD:
-            vel = body_to_world_vec(q_ned_frd, vel)
+        try:
+            quat = quat_ned_frd_to_enu_flu(q_ned_frd)
+            if msg.child_frame_id == mavlink2.MAV_FRAME_BODY_FRD:
+                vel = body_to_world_vec(q_ned_frd / np.linalg.norm(q_ned_frd), vel)
+        except ValueError:
+            self._stats.rejected_values += 1
+            return
         self._last_odometry_rx_s = now
         self._publish(VehicleStateEstimate(
             now, msg.time_usec * 1e-6, ned_to_enu_vec([msg.x, msg.y, msg.z]), ned_to_enu_vec(vel),
-            quat_ned_frd_to_enu_flu(q_ned_frd), frd_to_flu_vec([msg.rollspeed, msg.pitchspeed, msg.yawspeed]),
-            "odometry"))
+            quat, frd_to_flu_vec([msg.rollspeed, msg.pitchspeed, msg.yawspeed]), "odometry"))
 
     def _on_local_position_ned(self, msg, now: float) -> None:
+        if not finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
+            self._stats.rejected_values += 1
+            return
         self._lpn = msg
         self._compose(now)
 
     def _on_attitude_quaternion(self, msg, now: float) -> None:
+        if not finite(msg.q1, msg.q2, msg.q3, msg.q4, msg.rollspeed, msg.pitchspeed, msg.yawspeed):
+            self._stats.rejected_values += 1
+            return
         self._att = msg
         self._compose(now)
 
@@ -439,12 +506,25 @@ class MavlinkLink:
         lpn, att = self._lpn, self._att
         if lpn is None or att is None or now - self._last_odometry_rx_s < _ODOMETRY_PREFERRED_S:
             return
+        try:
+            quat = quat_ned_frd_to_enu_flu([att.q1, att.q2, att.q3, att.q4])
+        except ValueError:
+            self._stats.rejected_values += 1
+            self._att = None
+            return
         self._publish(VehicleStateEstimate(
             now, max(lpn.time_boot_ms, att.time_boot_ms) * 1e-3, ned_to_enu_vec([lpn.x, lpn.y, lpn.z]),
-            ned_to_enu_vec([lpn.vx, lpn.vy, lpn.vz]), quat_ned_frd_to_enu_flu([att.q1, att.q2, att.q3, att.q4]),
+            ned_to_enu_vec([lpn.vx, lpn.vy, lpn.vz]), quat,
             frd_to_flu_vec([att.rollspeed, att.pitchspeed, att.yawspeed]), "local_position"))
 
     def _publish(self, est: VehicleStateEstimate) -> None:
+        cur = self._estimate
+        if cur is not None and cur.t_autopilot_s - _RESTART_JUMP_S < est.t_autopilot_s <= cur.t_autopilot_s:
+            self._stats.stale_states += 1   # reordered on the way: never go back in time
+            return
+        if cur is not None and est.t_autopilot_s <= cur.t_autopilot_s - _RESTART_JUMP_S:
+            self._min_offset_s = math.inf
+        self._min_offset_s = min(self._min_offset_s, est.t_rx_s - est.t_autopilot_s)
         self._estimate = est
         if self._on_state is not None:
             self._on_state(est)

@@ -63,7 +63,8 @@ class ControlLoop:
                  rate_hz: float = 100.0, state_timeout_s: float = 0.1, command_timeout_s: float = 1.5,
                  low_battery_frac: float = 0.15, flightlog=None, telemetry: Callable | None = None,
                  telemetry_rate_hz: float = 20.0, servo_keepalive_hz: float = 20.0,
-                 faults=None, clock: Callable[[], float] = time.monotonic):
+                 faults=None, event_sink: Callable[[str, str, dict], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic):
         self.model = model
         self.controller = controller
         self.fallback = fallback
@@ -104,6 +105,11 @@ class ControlLoop:
         self.events: list[tuple[float, str, str]] = []
         self.stop_when: Callable[[], bool] | None = None   # checked every step (e.g. "mission done")
         self.faults = faults
+        self.event_sink = event_sink
+        from onboard.service.health import MotorHealthMonitor
+
+        rotor = model.config.rotor
+        self.motor_health = MotorHealthMonitor(model.spin_ccw, model.kappa_m, rotor.thrust_max_n)
         self._flying_since: float | None = None
         self._fault_injected = False
 
@@ -132,6 +138,11 @@ class ControlLoop:
         log.info("event %s: %s", kind, message)
         if self.flightlog is not None:
             self.flightlog.log("/events", t, {"kind": kind, "message": message, "data": data})
+        if self.event_sink is not None:
+            try:
+                self.event_sink(kind, message, data)
+            except Exception as exc:  # noqa: BLE001 - reporting must never stop the loop
+                log.warning("event %s not forwarded: %s", kind, exc)
 
     # --------------------------------------------------------------------- run
     def run(self, max_duration_s: float | None = None) -> None:
@@ -223,6 +234,7 @@ class ControlLoop:
                 self._flying_since = now
             self._inject_faults(now)
             out = self._control(now, state, ref, params)
+            self._check_motors(now, params[0], out, est.quat_wxyz)
         else:
             # On the ground (idle or arming): stream idle setpoints; the controllers do not run,
             # so nothing winds up while the vehicle cannot move.
@@ -260,6 +272,15 @@ class ControlLoop:
         out = self.fallback.step(now, state, ref, params)
         self.stats.fallback_steps += 1
         return out
+
+    def _check_motors(self, now, params_row, out, quat) -> None:
+        ctrl = self.controller if self.active_controller == self.controller.name else self.fallback
+        report = self.motor_health.update(now, ctrl, params_row, out.thrusts_n, quat)
+        if report is not None:
+            verdict = "flying on" if report.margin_n > 0.5 else "little margin left"
+            self._event("motor_degraded", f"motor {report.motor} delivers ~{report.deficit_frac:.0%} less thrust "
+                        f"than commanded ({report.deficit_n:.2f} N); {verdict} (margin {report.margin_n:.2f} N)",
+                        motor=report.motor, deficit_frac=report.deficit_frac, margin_n=report.margin_n)
 
     def _inject_faults(self, now: float) -> None:
         f = self.faults
@@ -380,10 +401,12 @@ class ControlLoop:
         fl.log("/commands", now, cmd)
         fl.log("/size", now, {"size_m": self._size_m, "target_m": float(self.executor.size_target_m()),
                            "predicted_m": float(ref.size_m[min(1, len(ref.size_m) - 1)])})
-        step_ms = self.stats.step_ms[-1] if self.stats.step_ms else 0.0
+        st = self.stats
         fl.log("/solver", now, {"controller": self.active_controller, "status": out.status.value,
-                             "solve_ms": out.solve_ms, "step_ms": step_ms,
-                             "deadline_misses": self.stats.deadline_misses})
+                             "solve_ms": out.solve_ms, "step_ms": st.step_ms[-1] if st.step_ms else 0.0,
+                             "period_ms": st.period_ms[-1] if st.period_ms else None,   # this step's
+                             "latency_ms": st.latency_ms[-1] if st.latency_ms else None,  # (benches)
+                             "deadline_misses": st.deadline_misses})
         payload = self.executor.payload()
         fl.log("/payload", now, {"attached": payload is not None,
                               "mass_kg": float(params[0][0]) - self.model.config.mass.total_kg,

@@ -87,7 +87,7 @@ class Service:
             low_battery_frac=cfg.mission.low_battery_frac, flightlog=self.flightlog,
             telemetry=self._telemetry if cfg.zenoh is not None else None,
             telemetry_rate_hz=cfg.mission.telemetry_rate_hz, servo_keepalive_hz=cfg.servo.keepalive_hz,
-            faults=cfg.faults)
+            faults=cfg.faults, event_sink=self._on_loop_event)
         if cfg.zenoh is not None:
             self._open_zenoh()
         if self.start_mission is not None:
@@ -121,6 +121,17 @@ class Service:
                 self.endpoint.publish_event(event.kind, event.message, event.mission_id, data=event.data)
             except Exception as exc:  # noqa: BLE001 - telemetry must not stop the vehicle
                 log.warning("event not published: %s", exc)
+
+    # Loop events that are faults for the operator (the rest stay in the flight log).
+    _FAULT_KINDS = {"fault", "fallback", "motor_degraded", "estop", "gs_lost"}
+
+    def _on_loop_event(self, kind: str, message: str, data: dict) -> None:
+        if self.endpoint is None or kind not in self._FAULT_KINDS:
+            return
+        from onboard.interface.schemas import EventKind
+
+        self.endpoint.publish_event(EventKind.FAULT, f"{kind}: {message}", None,
+                                    data={k: v for k, v in data.items() if isinstance(v, (int, float, str, bool))})
 
     def _snapshot(self):
         loop = self.loop

@@ -7,7 +7,9 @@ PX4-like rules implemented:
 - OFFBOARD is entered only while setpoints stream (≥ 2 in the last second, the newest younger
   than ``offboard.loss_timeout_s``); otherwise the mode switch is DENIED.
 - Offboard loss (no setpoint for ``loss_timeout_s``): hold position (AUTO_LOITER), then after
-  ``hold_time_s`` land (AUTO_LAND), then disarm on the ground.
+  ``hold_time_s`` land (AUTO_LAND), then disarm on the ground. If the stream comes back during
+  the hold (``resume_when_streaming``, PX4's failsafe clearing during COM_FAIL_ACT_T), OFFBOARD
+  is resumed; once landing has started it is not.
 - Kill (ARM_DISARM p1=0, p2=21196) stops the motors at once, even in flight; a plain disarm
   in flight is DENIED. Low battery in flight lands. A crash disarms.
 """
@@ -149,6 +151,13 @@ class Autopilot:
         self._disarm("disarmed")
         return Result.ACCEPTED
 
+    def terminate(self, why: str) -> None:
+        """Flight termination (e.g. a collision in the world): motors off, no re-arming."""
+        if not self.crashed:
+            self.crashed = True
+            self._event(2, why)
+        self._disarm(why)
+
     def _disarm(self, why: str) -> None:
         if self.armed:
             self._event(4 if "kill" in why else 6, why)
@@ -227,6 +236,10 @@ class Autopilot:
                 self._event(3, "failsafe: offboard lost, holding position")
                 self._set_mode(FlightMode.AUTO_LOITER, now_s, est)
                 self._failsafe_since_s = now_s
+        elif (self._failsafe_since_s is not None and self.mode == FlightMode.AUTO_LOITER
+              and ob.resume_when_streaming and self.setpoint_streaming(now_s)):
+            self._event(5, "failsafe cleared: offboard setpoints back")
+            self._set_mode(FlightMode.OFFBOARD, now_s, est)
         if (self._failsafe_since_s is not None and self.mode == FlightMode.AUTO_LOITER
                 and now_s - self._failsafe_since_s >= ob.hold_time_s):
             self._event(3, "failsafe: hold time over, landing")

@@ -142,6 +142,7 @@ class SigningCfg(_S):
 class OffboardCfg(_S):
     loss_timeout_s: Pos = 0.5   # no setpoint for this long: failsafe (PX4 COM_OF_LOSS_T)
     hold_time_s: NonNeg = 2.0   # failsafe holds position this long, then lands
+    resume_when_streaming: bool = True   # setpoints back during the hold: OFFBOARD again
 
 
 class ControlGains(_S):
@@ -179,7 +180,8 @@ class EstimateCfg(_S):
     latency_s: Annotated[float, msgspec.Meta(ge=0, le=0.5)] = 0.005
 
 
-FaultKind = Literal["packet_loss", "packet_delay", "packet_reorder", "link_down", "estimate_dropout", "motor_loss"]
+FaultKind = Literal["packet_loss", "packet_delay", "packet_reorder", "link_down", "estimate_dropout", "motor_loss",
+                    "servo_stuck"]
 
 
 class FaultCfg(_S):
@@ -206,6 +208,13 @@ class FaultCfg(_S):
         return self.start_s <= t_s < self.start_s + self.duration_s
 
 
+class WorldRef(_S):
+    """The world around the vehicle (sim/world.py): gaps, holes, objects."""
+
+    file: str = ""                    # world TOML path, or a name in sim/worlds/; "" = empty world
+    crash_on_collision: bool = False  # a collision also kills the motors (the vehicle falls)
+
+
 class SimVehicleConfig(_S):
     schema_version: int
     sim: SimCfg = msgspec.field(default_factory=SimCfg)
@@ -215,6 +224,7 @@ class SimVehicleConfig(_S):
     autopilot: AutopilotCfg = msgspec.field(default_factory=AutopilotCfg)
     estimate: EstimateCfg = msgspec.field(default_factory=EstimateCfg)
     battery: BatteryConfig = msgspec.field(default_factory=BatteryConfig)
+    world: WorldRef = msgspec.field(default_factory=WorldRef)
     faults: list[FaultCfg] = []
 
 

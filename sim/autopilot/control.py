@@ -17,6 +17,8 @@ from onboard.model.allocation import wrench_to_thrusts
 from sim.autopilot.config import ControlGains
 
 _E_Z = np.array([0.0, 0.0, 1.0])
+# m·s. Vertical: room for a payload or a weak motor (it stands in for PX4's hover-thrust estimate).
+_POS_INTEGRAL_LIMIT = np.array([0.5, 0.5, 3.0])
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
@@ -119,7 +121,8 @@ class Cascade:
         g = self.g
         mass = self.params(size_m).mass_kg
         err = _clip_norm(np.asarray(pos_ref_enu_m) - pos_enu_m, g.vel_kd_1_s * g.max_speed_m_s / g.pos_kp_1_s2)
-        self.pos_integral = _clip(self.pos_integral + err * dt_s, 0.5)
+        self.pos_integral = np.minimum(np.maximum(self.pos_integral + err * dt_s, -_POS_INTEGRAL_LIMIT),
+                                       _POS_INTEGRAL_LIMIT)
         acc = g.pos_kp_1_s2 * err + g.vel_kd_1_s * (np.asarray(vel_ref_enu_m_s) - vel_enu_m_s) \
             + g.pos_ki_1_s3 * self.pos_integral
         acc[:2] = _clip_norm(acc[:2], GRAVITY_M_S2 * math.tan(g.max_tilt_rad))

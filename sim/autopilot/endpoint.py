@@ -2,8 +2,14 @@
 counters and injected link faults. Non-blocking; the sim loop polls it.
 
 Addressing (PX4 SITL style): the endpoint binds its own local port and sends to the configured
-target until a valid (policy-accepted) message arrives; from then on it answers to whoever
-talked to it last.
+target until a valid message arrives; from then on it answers to whoever last sent one. Only
+messages the server accepted (:meth:`UdpEndpoint.accept_peer`) move the peer: junk, unknown ids
+and rejected values never redirect telemetry.
+
+Bad input: each datagram is parsed on its own (:func:`onboard.mavlink.wire.parse_datagram`);
+oversized datagrams, bad CRCs, unknown message ids and other undecodable bytes are dropped and
+counted (``rx_oversized``, ``rx_bad_crc``, ``rx_unknown_msgid``, ``rx_bad_other``); at most
+``MAX_DATAGRAMS_PER_POLL`` are read per physics step so a flood cannot stall the loop.
 
 Signing policy (when a key is set): signed messages with a good signature pass; messages that
 carry a bad signature (wrong key, replayed or tampered) are dropped and counted as forged;
@@ -21,11 +27,15 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.mavlink.signing import SigningMAVLink, signing_timestamp_now
+from onboard.mavlink.wire import DatagramTooLarge, bad_kind, parse_datagram
 from onboard.mavlink.px4 import KILL_MAGIC, MAIN_AUTO, SUB_AUTO_LOITER, param_or
 from sim.autopilot.config import UnsignedRule
 from sim.autopilot.faults import DROP, FaultSchedule
 
 log = logging.getLogger(__name__)
+
+MAX_DATAGRAMS_PER_POLL = 64
+
 
 def unsigned_kind(msg) -> str | None:
     """What an unsigned-message rule can name: kill, disarm, land, hold, heartbeat (else None)."""
@@ -52,6 +62,9 @@ class EndpointStats:
     tx_messages: int = 0
     rx_bad_crc: int = 0
     rx_bad_other: int = 0
+    rx_unknown_msgid: int = 0
+    rx_oversized: int = 0
+    rx_rejected: int = 0          # decoded, but refused by the server (NaN/inf/out-of-range fields)
     fault_dropped_rx: int = 0
     fault_dropped_tx: int = 0
     signing_good: int = 0
@@ -100,7 +113,8 @@ class UdpEndpoint:
         return self.peer or self.target
 
     # ------------------------------------------------------------------- send
-    def send(self, msg, now_s: float) -> None:
+    def send(self, msg, now_s: float, to: tuple[str, int] | None = None) -> None:
+        """Send (through the injected tx faults) to the peer/target, or to ``to``."""
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         self.stats.tx_messages += 1
@@ -108,20 +122,20 @@ class UdpEndpoint:
         if fate is DROP:
             self.stats.fault_dropped_tx += 1
         elif fate > 0:
-            heapq.heappush(self._tx_delayed, (now_s + fate, next(self._order), buf))
+            heapq.heappush(self._tx_delayed, (now_s + fate, next(self._order), buf, to))
         else:
-            self._sendto(buf)
+            self._sendto(buf, to)
 
-    def _sendto(self, buf: bytes) -> None:
+    def _sendto(self, buf: bytes, to: tuple[str, int] | None = None) -> None:
         try:
-            self.sock.sendto(buf, self.destination)
+            self.sock.sendto(buf, to or self.destination)
         except OSError as exc:  # nobody listening (ECONNREFUSED) or a full buffer: UDP drops it
             log.debug("%s: send failed: %s", self.name, exc)
 
     # ---------------------------------------------------------------- receive
-    def poll(self, now_s: float) -> list:
-        """Read every pending datagram; return the accepted messages (after injected rx faults)."""
-        while True:
+    def poll(self, now_s: float) -> list[tuple[object, tuple[str, int]]]:
+        """Read pending datagrams; return (message, sender) pairs after injected rx faults."""
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
@@ -138,29 +152,38 @@ class UdpEndpoint:
         out = []
         while self._rx_delayed and self._rx_delayed[0][0] <= now_s:
             _, _, data, addr = heapq.heappop(self._rx_delayed)
-            out.extend(self._parse(data, addr))
+            out.extend((m, addr) for m in self._parse(data))
         while self._tx_delayed and self._tx_delayed[0][0] <= now_s:
-            self._sendto(heapq.heappop(self._tx_delayed)[2])
+            _, _, buf, to = heapq.heappop(self._tx_delayed)
+            self._sendto(buf, to)
         return out
 
-    def _parse(self, data: bytes, addr) -> list:
+    def accept_peer(self, addr: tuple[str, int]) -> None:
+        """The server took a message from ``addr``: answer there from now on."""
+        self.peer = addr
+
+    def _parse(self, data: bytes) -> list:
+        s = self.stats
         try:
-            msgs = self.mav.parse_buffer(data) or []
+            msgs = parse_datagram(self.mav, data)
+        except DatagramTooLarge:
+            s.rx_oversized += 1
+            return []
         except mavlink2.MAVError as exc:
-            self.stats.rx_bad_other += 1
+            s.rx_bad_other += 1
             log.debug("%s: undecodable packet: %s", self.name, exc)
             return []
         out = []
         for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
-                if "CRC" in str(getattr(msg, "reason", "")):
-                    self.stats.rx_bad_crc += 1
-                else:
-                    self.stats.rx_bad_other += 1
-                continue
-            if self._accept(msg):
-                self.stats.rx_messages += 1
-                self.peer = addr
+            kind = bad_kind(msg)
+            if kind == "crc":
+                s.rx_bad_crc += 1
+            elif kind == "unknown":
+                s.rx_unknown_msgid += 1
+            elif kind is not None:
+                s.rx_bad_other += 1
+            elif self._accept(msg):
+                s.rx_messages += 1
                 out.append(msg)
         return out
 

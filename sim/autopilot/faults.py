@@ -1,4 +1,5 @@
-"""Timed fault injection: link loss/delay/reordering/outage, estimate dropout, motor thrust loss.
+"""Timed fault injection: link loss/delay/reordering/outage, estimate dropout, motor thrust loss,
+a stuck size servo (the plant's internal size model; a servo board has its own serial faults).
 
 Faults come from the config's ``[[faults]]`` tables or a ``--faults FILE.toml``; times are sim
 seconds since start. Deterministic for a given seed.
@@ -39,6 +40,9 @@ class FaultSchedule:
 
     def estimate_dropout(self, now_s: float) -> bool:
         return any(True for _ in self._active("estimate_dropout", now_s))
+
+    def servo_stuck(self, now_s: float) -> bool:
+        return any(True for _ in self._active("servo_stuck", now_s))
 
     def motor_scale(self, now_s: float) -> np.ndarray:
         scale = np.ones(4)

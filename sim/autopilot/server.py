@@ -10,9 +10,16 @@ Offboard inputs:
   Stock PX4 ≥ 1.14 ignores this message; this sim honours it (the "motors" mode).
 - SET_ATTITUDE_TARGET: body rates in FRD (type_mask 128 = ignore attitude) or an attitude, with a
   normalised collective thrust thrust_norm = T / (4 · thrust_max_n) (thrust_max_n = 6.5 N).
+
+Bad input: setpoints with NaN/inf, controls or thrust outside [0, 1] or rates beyond 50 rad/s
+are dropped; commands whose needed parameters are NaN/inf/out of range get COMMAND_ACK DENIED,
+unknown commands UNSUPPORTED (counted as ``commands_unsupported``). Refused values count as
+``rx_rejected``; neither moves the endpoint's peer.
+Replies (ACKs, requested messages) go to the sender's address.
 """
 from __future__ import annotations
 
+import enum
 import logging
 import math
 from dataclasses import dataclass
@@ -24,6 +31,7 @@ from onboard.frames import (
     enu_to_ned_vec, flu_to_frd_vec, frd_to_flu_vec, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu,
     world_to_body_vec, yaw_enu_to_ned_rad,
 )
+from onboard.mavlink.wire import finite
 from onboard.mavlink.px4 import (
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED, FlightMode, KILL_MAGIC, param_or,
 )
@@ -51,9 +59,29 @@ _CAPABILITIES = (mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink2.MAV_PROTOC
                  | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
 _FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255   # reports itself as "PX4 1.14.0"
 _ATT_IGNORE = 128
+_CONTROL_TOL = 1e-3          # normalised controls/thrust outside [0, 1] by more: rejected
+_MAX_RATE_RAD_S = 50.0       # body-rate setpoints beyond this are not a sane controller's
+_MIN_INTERVAL_US = 1000.0    # SET_MESSAGE_INTERVAL faster than 1 kHz: DENIED
+_MAX_TAKEOFF_M = 100.0       # NAV_TAKEOFF above home: refused beyond this
 _THRUST_IGNORE = 64
 _COUNTERS = (("sig_forged", "signing_forged_rejected"), ("sig_unsign", "signing_unsigned_rejected"),
              ("sig_unsok", "signing_unsigned_accepted"))
+
+
+class _Verdict(enum.Enum):
+    TAKEN = "taken"          # acted upon (or not ours): the sender becomes the endpoint's peer
+    IGNORED = "ignored"      # an unsupported command
+    REJECTED = "rejected"    # refused values: counted as rx_rejected
+
+
+class _BadParams(ValueError):
+    """A command parameter the command needs is missing (NaN) or out of range."""
+
+
+def _required(value: float, what: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise _BadParams(f"{what} = {value!r}")
+    return float(value)
 
 
 @dataclass
@@ -88,7 +116,9 @@ class _Link:
 
 
 class MavlinkServer:
-    def __init__(self, config: SimVehicleConfig, autopilot: Autopilot, endpoints: dict[str, UdpEndpoint]):
+    def __init__(self, config: SimVehicleConfig, autopilot: Autopilot, endpoints: dict[str, UdpEndpoint],
+                 set_size=None):
+        """``set_size(normalised -1..1) -> size_m``: DO_SET_ACTUATOR's ring-size hook (None: DENIED)."""
         self.cfg = config
         self.ap = autopilot
         self.sysid = config.mavlink.system_id
@@ -100,6 +130,9 @@ class MavlinkServer:
         self._k_t = autopilot._k_t
         self._top_rpm = autopilot._top_rpm
         self.commands_received = 0
+        self.handler_errors = 0
+        self.commands_unsupported = 0
+        self._set_size = set_size
         self._snap: Snapshot | None = None
 
     # ------------------------------------------------------------------ loop
@@ -107,11 +140,17 @@ class MavlinkServer:
         self._snap = snap
         now = snap.now_s
         for link in self.links.values():
-            for msg in link.endpoint.poll(now):
+            for msg, addr in link.endpoint.poll(now):
                 try:
-                    self._dispatch(link, msg, snap)
+                    verdict = self._dispatch(link, msg, addr, snap)
                 except Exception:  # a malformed field must not stop the vehicle
+                    self.handler_errors += 1
                     log.exception("error handling %s", msg.get_type())
+                    verdict = _Verdict.REJECTED
+                if verdict is _Verdict.TAKEN:
+                    link.endpoint.accept_peer(addr)
+                elif verdict is _Verdict.REJECTED:
+                    link.endpoint.stats.rx_rejected += 1
         events, self.ap.events = self.ap.events, []
         for severity, text in events:
             self._broadcast(self._enc.statustext_encode(severity, text[:50].encode()), now)
@@ -135,38 +174,56 @@ class MavlinkServer:
             return False
         return target_component is None or target_component in (0, self.compid)
 
-    def _dispatch(self, link: _Link, msg, snap: Snapshot) -> None:
+    def _dispatch(self, link: _Link, msg, addr, snap: Snapshot) -> "_Verdict":
+        """Act on one message. REJECTED: its values were refused; IGNORED: an unsupported
+        command. Messages for another system and types the sim does not handle are TAKEN."""
         mtype = msg.get_type()
         if mtype in ("COMMAND_LONG", "COMMAND_INT"):
             if not self._for_us(msg.target_system, msg.target_component):
-                return
+                return _Verdict.TAKEN
             self.commands_received += 1
             if mtype == "COMMAND_LONG":
                 params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
             else:
                 params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
-            result = self._command(link, msg.command, params, snap)
+            try:
+                if any(math.isinf(v) for v in params):
+                    raise _BadParams("infinite parameter")
+                result, valid = self._command(link, addr, msg.command, params, snap), True
+            except _BadParams as exc:
+                log.info("%s: command %d refused: %s", link.endpoint.name, msg.command, exc)
+                result, valid = Result.DENIED, False
+            verdict = _Verdict.TAKEN if valid else _Verdict.REJECTED
+            if result is Result.UNSUPPORTED:
+                self.commands_unsupported += 1
+                verdict = _Verdict.IGNORED
             ack = self._enc.command_ack_encode(msg.command, int(result), 0, 0, msg.get_srcSystem(),
                                                msg.get_srcComponent())
-            link.endpoint.send(ack, snap.now_s)
-        elif mtype == "SET_ACTUATOR_CONTROL_TARGET":
+            link.endpoint.send(ack, snap.now_s, to=addr)   # the ACK goes to the sender
+            return verdict
+        if mtype == "SET_ACTUATOR_CONTROL_TARGET":
             if not self._for_us(msg.target_system) or msg.group_mlx != 0:
-                return
-            cmd = np.asarray(msg.controls[:4], dtype=float)
-            if np.all(np.isfinite(cmd)):
-                self.ap.on_setpoint(OffboardSetpoint(SetpointKind.MOTORS, snap.now_s, motor_cmd=np.clip(cmd, 0, 1)))
-        elif mtype == "SET_ATTITUDE_TARGET":
+                return _Verdict.TAKEN
+            cmd = msg.controls[:4]
+            if not (finite(cmd) and all(-_CONTROL_TOL <= c <= 1.0 + _CONTROL_TOL for c in cmd)):
+                return _Verdict.REJECTED
+            self.ap.on_setpoint(OffboardSetpoint(SetpointKind.MOTORS, snap.now_s,
+                                                 motor_cmd=np.clip(np.asarray(cmd, dtype=float), 0, 1)))
+            return _Verdict.TAKEN
+        if mtype == "SET_ATTITUDE_TARGET":
             if not self._for_us(msg.target_system):
-                return
-            self._attitude_target(msg, snap.now_s)
+                return _Verdict.TAKEN
+            return _Verdict.TAKEN if self._attitude_target(msg, snap.now_s) else _Verdict.REJECTED
+        return _Verdict.TAKEN
 
-    def _attitude_target(self, msg, now_s: float) -> None:
+    def _attitude_target(self, msg, now_s: float) -> bool:
         mask = msg.type_mask
         rates_frd = np.array([0.0 if mask & (1 << i) else v for i, v in
                               enumerate((msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate))])
-        thrust = 0.0 if mask & _THRUST_IGNORE else float(msg.thrust)
-        if not (np.all(np.isfinite(rates_frd)) and math.isfinite(thrust)):
-            return
+        thrust = 0.0 if mask & _THRUST_IGNORE else msg.thrust
+        if not (finite(rates_frd.tolist(), thrust) and np.all(np.abs(rates_frd) <= _MAX_RATE_RAD_S)
+                and -_CONTROL_TOL <= thrust <= 1.0 + _CONTROL_TOL):
+            return False
         rate_flu = frd_to_flu_vec(rates_frd)
         if mask & _ATT_IGNORE:
             sp = OffboardSetpoint(SetpointKind.RATES, now_s, rate_flu_rad_s=rate_flu, thrust_norm=thrust)
@@ -174,50 +231,66 @@ class MavlinkServer:
             try:
                 q = quat_ned_frd_to_enu_flu(np.asarray(msg.q, dtype=float))
             except ValueError:
-                return
+                return False
             sp = OffboardSetpoint(SetpointKind.ATTITUDE, now_s, rate_flu_rad_s=rate_flu, quat_wxyz=q,
                                   thrust_norm=thrust)
         self.ap.on_setpoint(sp)
+        return True
 
-    def _command(self, link: _Link, command: int, p: tuple, snap: Snapshot) -> Result:
+    def _command(self, link: _Link, addr, command: int, p: tuple, snap: Snapshot) -> Result:
+        """MAV_RESULT of one command; :class:`_BadParams` when a needed parameter is NaN or
+        out of range (unused parameters arrive as NaN: never ``int()`` them)."""
         now, est = snap.now_s, snap.est
         if command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
-            arm = param_or(p[0], math.nan)
+            arm = _required(p[0], "param1 (arm)", 0.0, 1.0)
             if arm == 1.0:
                 return self.ap.arm(now, est)
             if arm == 0.0:
                 return self.ap.disarm(now, force=param_or(p[1], 0.0) == KILL_MAGIC)
-            return Result.DENIED
+            raise _BadParams(f"param1 (arm) = {arm!r}")
         if command == mavlink2.MAV_CMD_DO_SET_MODE:
-            if not int(param_or(p[0], 0)) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            base = _required(p[0], "param1 (base mode)", 0.0, 255.0)
+            if not int(base) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return Result.UNSUPPORTED
-            mode = FlightMode.from_main_sub(int(param_or(p[1], 0)), int(param_or(p[2], 0)))
+            main = _required(p[1], "param2 (main mode)", 0.0, 255.0)
+            mode = FlightMode.from_main_sub(int(main), int(param_or(p[2], 0)) & 0xFF)
             return self.ap.request_mode(mode, now, est)
         if command == mavlink2.MAV_CMD_NAV_TAKEOFF:
             amsl = param_or(p[6], math.nan)
             up = None if math.isnan(amsl) else amsl - self.cfg.sim.origin_alt_m - self.ap.home_enu_m[2]
+            if up is not None and up > _MAX_TAKEOFF_M:
+                raise _BadParams(f"param7 (altitude) = {amsl!r}")
             return self.ap.takeoff(up if up is None or up > 0.05 else None, now, est)
         if command == mavlink2.MAV_CMD_NAV_LAND:
             return self.ap.land(now, est)
+        if command == mavlink2.MAV_CMD_DO_SET_ACTUATOR:
+            if self._set_size is None:
+                return Result.DENIED   # a servo board owns the size (the onboard side drives it over serial)
+            size = self._set_size(_required(p[0], "param1 (size, -1 = S .. 1 = L)", -1.0, 1.0))
+            self.ap._event(6, f"size target {size:.3f} m")
+            return Result.ACCEPTED
         if command in (mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                        mavlink2.MAV_CMD_GET_HOME_POSITION):
             msg_id = {mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                      mavlink2.MAV_CMD_GET_HOME_POSITION: mavlink2.MAVLINK_MSG_ID_HOME_POSITION}.get(
-                command, int(param_or(p[0], -1)))
+                      mavlink2.MAV_CMD_GET_HOME_POSITION: mavlink2.MAVLINK_MSG_ID_HOME_POSITION}.get(command)
+            if msg_id is None:
+                msg_id = int(_required(p[0], "param1 (message id)", 0, 2 ** 24))
             name = _msg_name(msg_id)
             msgs = self.build(name, snap) if name else []
             for m in msgs:
-                link.endpoint.send(m, now)
+                link.endpoint.send(m, now, to=addr)
             return Result.ACCEPTED if msgs else Result.DENIED
         if command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
-            name = _msg_name(int(param_or(p[0], -1)))
-            interval_us = param_or(p[1], 0.0)
+            name = _msg_name(int(_required(p[0], "param1 (message id)", 0, 2 ** 24)))
+            interval_us = _required(p[1], "param2 (interval us)")
             if name is None or name not in STREAMABLE:
                 return Result.UNSUPPORTED
             if interval_us < 0:
                 link.set_rate(name, 0.0, now)
             elif interval_us == 0:
                 link.set_rate(name, link.default_rates_hz.get(name, 0.0), now)
+            elif interval_us < _MIN_INTERVAL_US:
+                raise _BadParams(f"param2 (interval us) = {interval_us!r}")
             else:
                 link.set_rate(name, 1e6 / interval_us, now)
             return Result.ACCEPTED
@@ -321,6 +394,8 @@ class MavlinkServer:
         for link in self.links.values():
             for key, value in vars(link.endpoint.stats).items():
                 totals[key] = totals.get(key, 0) + value
+        totals["handler_errors"] = self.handler_errors
+        totals["commands_unsupported"] = self.commands_unsupported
         return totals
 
 

@@ -1,0 +1,72 @@
+"""Motor health from the controller's disturbance estimate.
+
+A rotor that delivers less thrust than commanded shows up in the offset-free NMPC's estimate
+of the external wrench: a missing thrust Δ_j on rotor j is an external force −Δ_j along body z
+and an external torque −Δ_j·(arm_j, yaw_j), i.e. the wrench −H Δ. Inverting the allocation H
+attributes the estimated wrench to the four rotors; a rotor persistently short by more than
+``threshold_frac`` of its command is reported (once) as degraded. The vehicle keeps flying on
+the remaining margin: the observer already compensates the loss.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from onboard.model import layout
+from onboard.model.allocation import allocation_matrix
+
+
+@dataclass(frozen=True)
+class MotorReport:
+    motor: int                 # 1..4
+    deficit_frac: float        # estimated missing thrust / commanded thrust
+    deficit_n: float
+    margin_n: float            # remaining headroom of that rotor below its upper limit
+
+
+def _rot(q) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+class MotorHealthMonitor:
+    def __init__(self, spin_ccw, kappa_m: float, thrust_max_n: float, threshold_frac: float = 0.15,
+                 confirm_s: float = 1.0, min_thrust_n: float = 1.0):
+        self.spin_ccw = tuple(spin_ccw)
+        self.kappa_m = kappa_m
+        self.thrust_max_n = thrust_max_n
+        self.threshold_frac = threshold_frac
+        self.confirm_s = confirm_s
+        self.min_thrust_n = min_thrust_n
+        self.reported: set[int] = set()
+        self._since: dict[int, float] = {}
+        self.last_deficit_n = np.zeros(4)
+
+    def update(self, t_s: float, controller, params_row: np.ndarray, thrusts_n: np.ndarray,
+               quat_wxyz: np.ndarray) -> MotorReport | None:
+        obs = getattr(controller, "observer", None)
+        if obs is None:
+            return None
+        motor_xy = params_row[layout.SL_MOTOR_XY].reshape(4, 2)
+        h = allocation_matrix(motor_xy, params_row[layout.SL_COG], self.kappa_m, self.spin_ccw)
+        f_body_z = float((_rot(quat_wxyz).T @ obs.force_enu_n)[2])
+        wrench = np.concatenate([[f_body_z], obs.torque_flu_nm])
+        deficit = -np.linalg.solve(h, wrench)
+        self.last_deficit_n = deficit
+        report = None
+        for j in range(4):
+            cmd = max(float(thrusts_n[j]), self.min_thrust_n)
+            if deficit[j] / cmd > self.threshold_frac:
+                start = self._since.setdefault(j, t_s)
+                if t_s - start >= self.confirm_s and j not in self.reported:
+                    self.reported.add(j)
+                    report = MotorReport(j + 1, float(deficit[j] / cmd), float(deficit[j]),
+                                         float(self.thrust_max_n - thrusts_n[j]))
+            else:
+                self._since.pop(j, None)
+        return report

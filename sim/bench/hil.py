@@ -1,0 +1,513 @@
+"""``ringrotor-sim bench hil``: a real-time HIL flight, measured.
+
+The sim vehicle and the onboard service (NMPC, servo board under simavr where built) run as
+separate processes (sim/hil.py). The bench is the operator: it sends one mission over Zenoh —
+the built-in sequence, then repeated figure-8s while morphing, about ``--duration-s`` long — and
+samples CPU and memory of every process with psutil. The loop figures come from the flight log
+(/solver carries each step's period and latency) over the flying phase:
+
+- loop period and jitter |period - 10 ms| (median, p99, max, std), deadline misses;
+- sensor-to-command latency: the service's state receive → command sent, and the sim-side
+  delay of the state (its stamp → receive, above the smallest seen: the clocks' offset is
+  unknown, so this is the variable part only);
+- CPU (% of one core) and RSS per process.
+
+Writes results/bench_hil.json, results/bench_hil.png (period histogram, latency CDF) and keeps
+the run (process logs, MCAP) in results/bench_hil/. Exit 1 when the mission did not complete.
+The soak bench (sim/bench/soak.py) reuses the operator, the sampler and the log reader.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import queue
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import numpy as np
+
+from onboard.errors import LinkError, RingRotorError
+from sim.bench.common import distribution, print_table, progress, results_dir, write_json
+from sim.hil import REPO_ROOT, HilRig, RigConfig
+
+log = logging.getLogger(__name__)
+
+VEHICLE_ID = "rr-bench"
+PERIOD_MS = 10.0                  # the service's default 100 Hz
+BENCH_BATTERY_MAH = 1_000_000.0   # a sim battery no bench runs down (sim/battery.py capacity_mah)
+FIGURE8 = dict(v_max_m_s=1.5, size_m=None, length_m=3.0, width_m=1.5)   # size None: morphs continuously
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"must be positive: {text!r}")
+    return value
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
+    p.add_argument("--duration-s", type=_positive, default=60.0, help="length of the flight (default 60 s)")
+    p.add_argument("--servo-board", choices=("auto", "simavr", "shared-lib"), default="auto",
+                   help="simulated servo board (default auto: simavr where built)")
+    p.add_argument("--sample-s", type=_positive, default=0.5, help="CPU/memory sampling period (default 0.5 s)")
+    p.add_argument("--out", type=Path, default=None, help="JSON path (default results/bench_hil.json)")
+
+
+# ------------------------------------------------------------------------ shared machinery
+def ensure_solver(say: Callable[[str], None] = lambda m: None, timeout_s: float = 900.0) -> None:
+    """Build the service's NMPC library into the default cache unless it is there already, so
+    the service starts in seconds (and the compile is not part of any measurement)."""
+    say("NMPC solver cache")
+    proc = subprocess.run([sys.executable, "-m", "onboard.cli", "build-solver"], cwd=REPO_ROOT,
+                          capture_output=True, text=True, timeout=timeout_s)
+    if proc.returncode != 0:
+        raise RingRotorError(f"build-solver failed: {proc.stderr.strip()[-500:]}")
+
+
+def start_rig(workdir: Path, servo_board: str) -> HilRig:
+    """The rig as both benches fly it: NMPC, Zenoh, a big sim battery. Started; close() it."""
+    if workdir.exists():
+        shutil.rmtree(workdir)
+    rig = HilRig(RigConfig(workdir=workdir, vehicle_id=VEHICLE_ID, servo_board=servo_board, controller="nmpc",
+                           sim={"battery": {"capacity_mah": BENCH_BATTERY_MAH}}))
+    try:
+        rig.start()
+    except BaseException:
+        rig.close()
+        raise
+    return rig
+
+
+def board_kind(rig: HilRig) -> str:
+    """Which servo board the sim runs: the simavr host program is a child process of the sim."""
+    try:
+        names = {c.name() for c in rig.sim.ps().children(recursive=True)}
+    except Exception:  # noqa: BLE001 - psutil races with exiting processes
+        names = set()
+    return "simavr" if any("simavr" in n for n in names) else rig.cfg.servo_board
+
+
+class ProcessSampler:
+    """CPU (% of one core, averaged over each period) and RSS of named processes and their
+    children (``name/child``; a pid is counted once, under the first name that finds it), sampled
+    on a thread every ``period_s``; the row "system" is the whole machine (CPU of all cores in
+    % of one, memory in use). Rows: (t_s, name, cpu_pct, rss_mb), t_s on the monotonic clock
+    (the service stamps its log with the same clock)."""
+
+    def __init__(self, roots: dict, period_s: float):
+        self.roots = roots
+        self.period_s = period_s
+        self.rows: list[tuple[float, str, float, float]] = []
+        self._procs: dict[str, object] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="ps-sampler", daemon=True)
+
+    def start(self) -> "ProcessSampler":
+        self._discover()
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(self.period_s + 2.0)
+
+    def _discover(self) -> None:
+        import psutil
+
+        for name, root in self.roots.items():
+            try:
+                found = {name: root, **{f"{name}/{c.name()}": c for c in root.children(recursive=True)}}
+            except psutil.Error:
+                continue
+            known = {p.pid for p in self._procs.values()}
+            for key, proc in found.items():
+                if proc.pid in known:   # e.g. the bench's children are the rig's processes
+                    continue
+                try:
+                    proc.cpu_percent(None)   # the first call only starts the interval
+                except psutil.Error:
+                    continue
+                self._procs[key] = proc
+                known.add(proc.pid)
+
+    def _run(self) -> None:
+        import psutil
+
+        psutil.cpu_percent(None)
+        while not self._stop.wait(self.period_s):
+            t = time.monotonic()
+            self.rows.append((t, "system", psutil.cpu_percent(None) * psutil.cpu_count(), _used_mb()))
+            for key, proc in list(self._procs.items()):
+                try:
+                    with proc.oneshot():
+                        self.rows.append((t, key, proc.cpu_percent(None), proc.memory_info().rss / 2**20))
+                except psutil.Error:
+                    del self._procs[key]
+            self._discover()
+
+    def series(self, t_from: float = -math.inf, t_to: float = math.inf) -> dict[str, dict[str, np.ndarray]]:
+        out: dict[str, dict[str, list]] = {}
+        for t, key, cpu, rss in self.rows:
+            if t_from <= t <= t_to:
+                s = out.setdefault(key, {"t_s": [], "cpu_pct": [], "rss_mb": []})
+                s["t_s"].append(t)
+                s["cpu_pct"].append(cpu)
+                s["rss_mb"].append(rss)
+        return {k: {f: np.asarray(v) for f, v in s.items()} for k, s in out.items()}
+
+    def summary(self, t_from: float = -math.inf, t_to: float = math.inf) -> dict[str, dict]:
+        return {key: {"cpu_pct_mean": float(s["cpu_pct"].mean()), "cpu_pct_max": float(s["cpu_pct"].max()),
+                      "rss_mb_mean": float(s["rss_mb"].mean()), "rss_mb_max": float(s["rss_mb"].max()),
+                      "rss_mb_first": float(s["rss_mb"][0]), "rss_mb_last": float(s["rss_mb"][-1]),
+                      "samples": int(s["t_s"].size)}
+                for key, s in sorted(self.series(t_from, t_to).items())}
+
+
+def _used_mb() -> float:
+    import psutil
+
+    vm = psutil.virtual_memory()
+    return (vm.total - vm.available) / 2**20
+
+
+class Operator:
+    """The bench's ground station: one Zenoh session for the whole run (as an operator's station
+    stays connected) with one subscription to the vehicle's telemetry and events; missions are
+    sent one at a time. Counts telemetry gaps, link-state changes and presence losses."""
+
+    GAP_S = 1.0   # telemetry is 20 Hz: a second of silence is an interruption
+
+    def __init__(self, endpoint: str, vehicle_id: str = VEHICLE_ID, ready_timeout_s: float = 15.0):
+        from onboard.comms import GroundStation, zenoh_config_from_table
+
+        self.vehicle_id = vehicle_id
+        self._inbox: queue.Queue = queue.Queue(maxsize=10000)
+        self._lock = threading.Lock()
+        self._last_tel_s: float | None = None
+        self.counters = {"telemetry": 0, "telemetry_gaps": 0, "presence_lost": 0,
+                         "mavlink_state_changes": 0, "servo_state_changes": 0, "servo_reconnects": 0}
+        self.max_telemetry_gap_s = 0.0
+        self._states: dict[str, str] = {}
+        self.gs = GroundStation(zenoh_config_from_table({"mode": "client", "connect": [endpoint]}), name="bench")
+        try:
+            self.gs.subscribe_events(vehicle_id, self._put)
+            self.gs.subscribe_telemetry(vehicle_id, self._on_telemetry)
+            self.gs.fleet(self._on_presence)
+            self._wait_telemetry(ready_timeout_s)
+        except BaseException:
+            self.gs.close()
+            raise
+
+    def close(self) -> None:
+        self.gs.close()
+
+    def __enter__(self) -> "Operator":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # zenoh callbacks: never block
+    def _put(self, item) -> None:
+        try:
+            self._inbox.put_nowait(item)
+        except queue.Full:
+            pass
+
+    def _on_telemetry(self, tel) -> None:
+        now = time.monotonic()
+        with self._lock:
+            c = self.counters
+            c["telemetry"] += 1
+            if self._last_tel_s is not None:
+                gap = now - self._last_tel_s
+                self.max_telemetry_gap_s = max(self.max_telemetry_gap_s, gap)
+                c["telemetry_gaps"] += gap > self.GAP_S
+            self._last_tel_s = now
+            for link in ("mavlink", "servo"):
+                state = getattr(tel, link).state
+                if self._states.get(link, state) != state:
+                    c[f"{link}_state_changes"] += 1
+                self._states[link] = state
+            c["servo_reconnects"] = max(c["servo_reconnects"], tel.servo.reconnects)
+        self._put(tel)
+
+    def _on_presence(self, presence) -> None:
+        if presence.vehicle_id == self.vehicle_id and presence.presence.value != "alive":
+            with self._lock:
+                self.counters["presence_lost"] += 1
+
+    def _wait_telemetry(self, timeout_s: float) -> None:
+        from onboard.interface.schemas import Telemetry
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                if isinstance(self._inbox.get(timeout=0.2), Telemetry):
+                    return
+            except queue.Empty:
+                pass
+        raise LinkError(f"no telemetry from {self.vehicle_id} within {timeout_s:g} s")
+
+    def snapshot(self) -> dict:
+        with self._lock:
+            return {**self.counters, "max_telemetry_gap_s": round(self.max_telemetry_gap_s, 3),
+                    "decode_errors": self.gs.decode_errors}
+
+    def fly(self, mission, finish_timeout_s: float,
+            on_progress: Callable[[float], None] = lambda f: None) -> tuple[str, str]:
+        """Send ``mission`` and wait for its end: (outcome, message) with outcome completed,
+        failed, aborted, rejected, not_delivered or timeout."""
+        from onboard.interface.schemas import TERMINAL_EVENTS, Event, Telemetry
+
+        try:
+            reply = self.gs.send_mission(self.vehicle_id, mission, 5.0)
+        except LinkError as exc:
+            return "not_delivered", str(exc)
+        if not reply.accepted:
+            return "rejected", "; ".join(reply.reasons)
+        deadline = time.monotonic() + finish_timeout_s
+        while time.monotonic() < deadline:
+            try:
+                item = self._inbox.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            if isinstance(item, Event) and item.mission_id == mission.mission_id and item.kind in TERMINAL_EVENTS:
+                return item.kind.value.removeprefix("mission_"), item.message
+            if isinstance(item, Telemetry) and item.mission.mission_id == mission.mission_id:
+                on_progress(item.mission.progress_frac)
+                if item.mission.state.value in ("completed", "failed", "aborted"):
+                    return item.mission.state.value, ""
+        return "timeout", f"did not end within {finish_timeout_s:.0f} s"
+
+
+def wait_disarmed(rig: HilRig, timeout_s: float = 30.0) -> bool:
+    """The sim vehicle on the ground and disarmed (the service disarms after landing)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        st = rig.sim_status()
+        if st.get("on_ground") and not st.get("armed"):
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def read_topics(path: Path, topics: Iterable[str]) -> dict[str, list[dict]]:
+    """The messages of some topics of a flight log, decoding only those (a soak's log is big);
+    tolerates a cut-off tail like onboard.service.flightlog.read_flight_log."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    wanted = set(topics)
+    out: dict[str, list[dict]] = {t: [] for t in wanted}
+    channels: dict[int, str] = {}
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, record_size_limit=256 * 2**20).records:
+                if isinstance(record, Channel) and record.topic in wanted:
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    out[channels[record.channel_id]].append(json.loads(record.data))
+        except Exception as exc:  # noqa: BLE001 - a cut record: keep what was read
+            log.info("flight log %s ends early: %s", path, exc)
+    return out
+
+
+def column(rows: list[dict], name: str) -> np.ndarray:
+    return np.array([np.nan if r.get(name) is None else r[name] for r in rows], dtype=float)
+
+
+def loop_figures(solver: list[dict]) -> dict:
+    """Period, jitter, step, solve and latency distributions of /solver rows (ms)."""
+    period = column(solver, "period_ms")
+    period = period[np.isfinite(period)]
+    dev = np.abs(period - PERIOD_MS)
+    misses = column(solver, "deadline_misses")
+    return {
+        "steps": len(solver),
+        "period_ms": {**distribution(period), "std": float(np.std(period)) if period.size else None},
+        "jitter_abs_ms": {**distribution(dev), "std": float(np.std(dev)) if dev.size else None},
+        "deadline_misses": int(np.nanmax(misses) - np.nanmin(misses)) if misses.size else 0,
+        "step_ms": distribution(column(solver, "step_ms")),
+        "solve_ms": distribution(x for x in column(solver, "solve_ms") if x > 0),
+        "latency_ms": distribution(x for x in column(solver, "latency_ms") if math.isfinite(x)),
+    }
+
+
+def process_rows(summary: dict) -> list[list]:
+    return [[name, s["cpu_pct_mean"], s["cpu_pct_max"], s["rss_mb_mean"], s["rss_mb_max"]]
+            for name, s in summary.items()]
+
+
+def flight_mission(duration_s: float, mission_id: str = "bench-hil"):
+    """The built-in sequence (without its landing), then figure-8s while morphing, then land:
+    as many loops as make it last about ``duration_s`` (the validator's estimate). Below the
+    built-in sequence's length: take off, figure-8s, land."""
+    from onboard.interface.schemas import Figure8, Land, Mission, Takeoff
+    from onboard.interface.validation import check_mission
+    from onboard.missions.executor import builtin_sequence
+
+    def est(steps) -> float:
+        return check_mission(Mission(mission_id, steps))[1].duration_s
+
+    builtin = list(builtin_sequence().steps)
+    prefix = builtin[:-1] if duration_s >= est(builtin) else [Takeoff(altitude_m=1.0)]
+    one, two = (est([*prefix, Figure8(loops=n, **FIGURE8), Land()]) for n in (1, 2))
+    loops = max(1, math.ceil((duration_s - one) / (two - one)) + 1)
+    mission = Mission(mission_id, [*prefix, Figure8(loops=loops, **FIGURE8), Land()],
+                      description=f"bench: {'built-in sequence' if len(prefix) > 1 else 'take-off'}, "
+                                  f"{loops} figure-8 loops while morphing")
+    return mission, est(mission.steps)
+
+
+# ----------------------------------------------------------------------------- the bench
+def _flight_window(commands: list[dict]) -> tuple[float, float]:
+    t = [m["t_s"] for m in commands if m.get("phase") == "flying"]
+    if not t:
+        raise RingRotorError("the vehicle never flew (no 'flying' phase in the flight log)")
+    return t[0], t[-1]
+
+
+def _in(rows: list[dict], t0: float, t1: float) -> list[dict]:
+    return [r for r in rows if t0 <= r["t_s"] <= t1]
+
+
+def _tracking(state: list[dict], ref: list[dict]) -> dict:
+    ref_by_t = {r["t_s"]: r["pos_enu_m"] for r in ref}
+    err = [math.dist(s["pos_enu_m"], ref_by_t[s["t_s"]]) for s in state if s["t_s"] in ref_by_t]
+    return {"mean": float(np.mean(err)), "max": float(np.max(err))} if err else {"mean": None, "max": None}
+
+
+def measure_flight(args, show: bool) -> dict:
+    workdir = results_dir("bench_hil")
+    mission, estimate_s = flight_mission(args.duration_s)
+    with progress("bench hil", total=1.0, enabled=show) as update:
+        update(0.0, "bench hil: NMPC solver cache")
+        ensure_solver()
+        update(0.02, "bench hil: starting the sim vehicle and the onboard service")
+        rig = start_rig(workdir, args.servo_board)
+        try:
+            with Operator(rig.zenoh_endpoint) as op:
+                sampler = ProcessSampler({"sim": rig.sim.ps(), "onboard": rig.service.ps(), "bench": _self()},
+                                         args.sample_s).start()
+                kind = board_kind(rig)
+                update(0.05, f"bench hil: flying {mission.mission_id} (~{estimate_s:.0f} s)")
+                outcome, message = op.fly(mission, 2 * estimate_s + 60.0,
+                                          lambda f: update(0.05 + 0.9 * f))
+                wait_disarmed(rig, 15.0)
+                sampler.stop()
+                links = op.snapshot()
+            update(0.96, "bench hil: reading the flight log")
+            sim_status = rig.sim_status()
+            rig.stop_service()
+            status = rig.service_status() or {}
+            logs = rig.flight_logs()
+        finally:
+            rig.close()
+        topics = read_topics(logs[-1], ("/solver", "/commands", "/links", "/state", "/reference"))
+        update(1.0, "bench hil: done")
+    t0, t1 = _flight_window(topics["/commands"])
+    delay = [r["mavlink"].get("state_delay_s") for r in _in(topics["/links"], t0, t1)]
+    return {
+        "bench": "hil", "duration_s_requested": args.duration_s, "flight_s": round(t1 - t0, 2),
+        "mission": {"id": mission.mission_id, "description": mission.description, "estimate_s": round(estimate_s, 1),
+                    "outcome": outcome, "message": message},
+        "servo_board": kind, "controller": "nmpc",
+        "loop": loop_figures(_in(topics["/solver"], t0, t1)),
+        "state_delay_above_min_ms": distribution(1e3 * d for d in delay if d is not None and math.isfinite(d)),
+        "tracking_error_m": _tracking(_in(topics["/state"], t0, t1), _in(topics["/reference"], t0, t1)),
+        "service": {k: status.get(k) for k in ("steps", "deadline_misses", "fallback_steps", "state_dropouts")},
+        "processes": sampler.summary(t0, t1),
+        "links": links,
+        "sim": {"overruns": sim_status["loop"]["overruns"], "max_lateness_ms": sim_status["loop"]["max_lateness_ms"],
+                "crashed": sim_status["crashed"], "failed": sim_status["failed"]},
+        "flight_log": str(logs[-1]),
+        "_samples": {"period_ms": column(_in(topics["/solver"], t0, t1), "period_ms"),
+                     "latency_ms": column(_in(topics["/solver"], t0, t1), "latency_ms")},
+    }
+
+
+def _self():
+    import psutil
+
+    return psutil.Process()
+
+
+def plot(samples: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    period = samples["period_ms"][np.isfinite(samples["period_ms"])]
+    latency = np.sort(samples["latency_ms"][np.isfinite(samples["latency_ms"])])
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    a.hist(period, bins=120, color="tab:blue")
+    a.axvline(PERIOD_MS, color="k", lw=0.8, ls="--")
+    a.set_yscale("log")
+    a.set_xlabel("loop period [ms]")
+    a.set_ylabel("steps")
+    a.set_title(f"period: std {np.std(period):.3f} ms, p99 |dev| {np.percentile(np.abs(period - PERIOD_MS), 99):.3f} ms")
+    b.plot(latency, np.arange(1, latency.size + 1) / max(1, latency.size), color="tab:red")
+    b.set_xlabel("state receive → command sent [ms]")
+    b.set_ylabel("fraction of steps")
+    b.set_title(f"latency: median {np.median(latency):.2f} ms, p99 {np.percentile(latency, 99):.2f} ms")
+    b.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _table(r: dict) -> None:
+    lp = r["loop"]
+    rows = [
+        ["flight", f"{r['flight_s']:.1f} s, {r['mission']['outcome']}, board {r['servo_board']}"],
+        ["period median / p99 / max", f"{lp['period_ms']['median']:.3f} / {lp['period_ms']['p99']:.3f} / "
+                                      f"{lp['period_ms']['max']:.3f} ms (std {lp['period_ms']['std']:.3f})"],
+        ["|period - 10 ms| p99 / max", f"{lp['jitter_abs_ms']['p99']:.3f} / {lp['jitter_abs_ms']['max']:.3f} ms "
+                                       f"(std {lp['jitter_abs_ms']['std']:.3f})"],
+        ["deadline misses", f"{lp['deadline_misses']} of {lp['steps']} steps"],
+        ["step median / p99", f"{lp['step_ms']['median']:.3f} / {lp['step_ms']['p99']:.3f} ms"],
+        ["NMPC solve median / p99", f"{lp['solve_ms']['median']:.3f} / {lp['solve_ms']['p99']:.3f} ms"],
+        ["latency median / p99", f"{lp['latency_ms']['median']:.3f} / {lp['latency_ms']['p99']:.3f} ms "
+                                 "(state receive → command sent)"],
+        ["sim state delay median / p99", _pair(r["state_delay_above_min_ms"]) + " ms above the minimum"],
+        ["tracking error mean / max", f"{r['tracking_error_m']['mean']:.3f} / {r['tracking_error_m']['max']:.3f} m"],
+        ["sim overruns", f"{r['sim']['overruns']} (max lateness {r['sim']['max_lateness_ms']:.1f} ms)"],
+    ]
+    print_table(["metric", "value"], rows, title="HIL flight (sim + onboard service, separate processes)")
+    print()
+    print_table(["process", "CPU mean %", "CPU max %", "RSS mean MB", "RSS max MB"], process_rows(r["processes"]),
+                title="processes during the flight (% of one core)")
+
+
+def _pair(d: dict) -> str:
+    return "-" if d.get("median") is None else f"{d['median']:.3f} / {d['p99']:.3f}"
+
+
+def run(args) -> int:
+    show = True
+    result = measure_flight(args, show)
+    samples = result.pop("_samples")
+    out = args.out or results_dir() / "bench_hil.json"
+    result["png"] = str(plot(samples, out.with_suffix(".png")))
+    write_json(out, result)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        _table(result)
+        print(f"\nwrote {out} and {result['png']}")
+    ok = result["mission"]["outcome"] == "completed" and not result["sim"]["crashed"]
+    return 0 if ok else 1

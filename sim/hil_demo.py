@@ -1,0 +1,107 @@
+"""The HIL demo: the paper's three experiments, each a mission sent by the ground station over
+Zenoh to the onboard service, which flies the simulated vehicle over MAVLink and drives the
+servo board (the real firmware under simavr where installed) over a pty.
+
+1. cross the 0.40 m horizontal gap; 2. pass the 0.40 x 0.40 m hole vertically;
+3. grasp the express box, carry it, release it in the unloading area.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+EXPERIMENTS = (
+    ("gap", "horizontal gap 0.40 m", "missions/gap_horizontal.toml", "sim/worlds/gap_horizontal.toml"),
+    ("hole", "vertical hole 0.40 x 0.40 m", "missions/hole_vertical.toml", "sim/worlds/hole_vertical.toml"),
+    ("grasp", "grasp, carry, release the express box", "missions/grasp_transport.toml",
+     "sim/worlds/grasp_transport.toml"),
+)
+
+
+def thrust_levels(log_path: Path) -> dict:
+    """Mean total thrust in hover before capture, while carrying, and after the release."""
+    from onboard.service.flightlog import read_flight_log
+
+    flog = read_flight_log(log_path)
+    t = flog["/thrusts"].t_s
+    total = flog["/thrusts"].array("thrusts_n").sum(axis=1)
+    pay = flog["/payload"]
+    attached = np.array([bool(m.get("attached")) for m in pay.messages])
+    if not attached.any():
+        return {}
+    t_on = pay.t_s[np.argmax(attached)]
+    t_off = pay.t_s[len(attached) - 1 - np.argmax(attached[::-1])]
+
+    def mean(a, b):
+        sel = (t > a) & (t < b)
+        return float(np.mean(total[sel])) if sel.any() else None
+
+    est = pay.array("mass_estimate_kg")
+    return {"before_n": mean(t_on - 1.5, t_on - 0.2), "carrying_n": mean(t_on + 1.5, t_off - 1.0),
+            "after_n": mean(t_off + 1.5, t_off + 3.0),
+            "payload_model_kg": float(np.nanmax(pay.array("mass_kg"))),
+            "payload_estimate_kg": float(est[np.isfinite(est)][-1]) if np.isfinite(est).any() else None}
+
+
+def run_experiment(key: str, mission: str, world: str, workdir: Path, plots: bool) -> dict:
+    from sim.hil import HilRig, RigConfig
+
+    t0 = time.monotonic()
+    with HilRig(RigConfig(workdir=workdir / key, world=world)) as rig:
+        proc = rig.gs("mission", "run", rig.cfg.vehicle_id, mission, "--timeout-s", "5")
+        sim = rig.sim_status()
+        rig.stop_service()
+        logs = rig.flight_logs()
+    world_status = sim.get("world", {})
+    result = {"experiment": key, "exit_code": proc.returncode, "ok": proc.returncode == 0 and not sim.get("crashed")
+              and not world_status.get("collisions"), "crashed": sim.get("crashed"),
+              "collisions": world_status.get("collisions"), "min_clearance_m": world_status.get("min_clearance_m"),
+              "objects": world_status.get("objects"), "wall_s": time.monotonic() - t0,
+              "log": str(logs[-1]) if logs else None, "gs_output": proc.stdout[-2000:] + proc.stderr[-1000:]}
+    if key == "grasp" and logs:
+        result["thrusts"] = thrust_levels(logs[-1])
+    if plots and logs:
+        from groundstation.commands.logplot import plot_all
+        from onboard.service.flightlog import read_flight_log
+
+        result["plots"] = [str(p) for p in plot_all(read_flight_log(logs[-1]), workdir / key / "plots")]
+    return result
+
+
+def run_hil_demo(args) -> int:
+    from sim.bench.common import results_dir
+
+    workdir = results_dir("demo")
+    print("== HIL demo: sim vehicle + onboard service + ground station on 127.0.0.1", flush=True)
+    results = []
+    for key, title, mission, world in EXPERIMENTS:
+        print(f"-- {title}: ringrotor-gs mission run rr1 {mission}", flush=True)
+        res = run_experiment(key, mission, world, workdir, not args.no_plots)
+        results.append(res)
+        line = f"   {'OK ' if res['ok'] else 'FAILED'} in {res['wall_s']:.0f} s"
+        if res.get("min_clearance_m") is not None:
+            line += f", smallest clearance {_fmt_clearance(res['min_clearance_m'])}"
+        if res.get("thrusts"):
+            th = res["thrusts"]
+            line += (f", total thrust {th['before_n']:.2f} N before, {th['carrying_n']:.2f} N carrying, "
+                     f"{th['after_n']:.2f} N after")
+        print(line, flush=True)
+        if not res["ok"]:
+            print(res["gs_output"], file=sys.stderr)
+    out = workdir / "demo_summary.json"
+    out.write_text(json.dumps(results, indent=1, default=str))
+    print(f"summary: {out}; flight logs and plots under {workdir}")
+    return 0 if all(r["ok"] for r in results) else 1
+
+
+def _fmt_clearance(value) -> str:
+    if isinstance(value, dict):
+        return ", ".join(f"{k} {v * 1000:.1f} mm" for k, v in value.items() if v is not None)
+    return f"{value * 1000:.1f} mm"
