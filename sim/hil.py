@@ -154,6 +154,8 @@ class HilRig:
 
     def start(self, ready_timeout_s: float = 30.0) -> None:
         c = self.cfg
+        for stale in (self.sim_status_path, self.service_status_path):  # from an earlier run in this folder
+            stale.unlink(missing_ok=True)
         onboard_port = free_port()
         sim_cfg = {"schema_version": 1, **c.sim}
         sim_cfg.setdefault("sim", {})

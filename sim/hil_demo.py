@@ -17,11 +17,14 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
+# (key, title, mission file, world file, where the vehicle stands at the start, ENU m)
 EXPERIMENTS = (
-    ("gap", "horizontal gap 0.40 m", "missions/gap_horizontal.toml", "sim/worlds/gap_horizontal.toml"),
-    ("hole", "vertical hole 0.40 x 0.40 m", "missions/hole_vertical.toml", "sim/worlds/hole_vertical.toml"),
+    ("gap", "horizontal gap 0.40 m", "missions/gap_horizontal.toml", "sim/worlds/gap_horizontal.toml",
+     (-2.0, 0.0, 0.0)),
+    ("hole", "vertical hole 0.40 x 0.40 m", "missions/hole_vertical.toml", "sim/worlds/hole_vertical.toml",
+     (0.0, 0.0, 0.0)),
     ("grasp", "grasp, carry, release the express box", "missions/grasp_transport.toml",
-     "sim/worlds/grasp_transport.toml"),
+     "sim/worlds/grasp_transport.toml", (0.0, 0.0, 0.0)),
 )
 
 
@@ -50,11 +53,12 @@ def thrust_levels(log_path: Path) -> dict:
             "payload_estimate_kg": float(est[np.isfinite(est)][-1]) if np.isfinite(est).any() else None}
 
 
-def run_experiment(key: str, mission: str, world: str, workdir: Path, plots: bool) -> dict:
+def run_experiment(key: str, mission: str, world: str, start_enu_m, workdir: Path, plots: bool) -> dict:
     from sim.hil import HilRig, RigConfig
 
     t0 = time.monotonic()
-    with HilRig(RigConfig(workdir=workdir / key, world=world)) as rig:
+    sim = {"sim": {"initial_pos_enu_m": list(start_enu_m)}}
+    with HilRig(RigConfig(workdir=workdir / key, world=world, sim=sim)) as rig:
         proc = rig.gs("mission", "run", rig.cfg.vehicle_id, mission, "--timeout-s", "5")
         sim = rig.sim_status()
         rig.stop_service()
@@ -81,17 +85,19 @@ def run_hil_demo(args) -> int:
     workdir = results_dir("demo")
     print("== HIL demo: sim vehicle + onboard service + ground station on 127.0.0.1", flush=True)
     results = []
-    for key, title, mission, world in EXPERIMENTS:
+    for key, title, mission, world, start in EXPERIMENTS:
         print(f"-- {title}: ringrotor-gs mission run rr1 {mission}", flush=True)
-        res = run_experiment(key, mission, world, workdir, not args.no_plots)
+        res = run_experiment(key, mission, world, start, workdir, not args.no_plots)
         results.append(res)
         line = f"   {'OK ' if res['ok'] else 'FAILED'} in {res['wall_s']:.0f} s"
-        if res.get("min_clearance_m") is not None:
+        if res.get("min_clearance_m"):
             line += f", smallest clearance {_fmt_clearance(res['min_clearance_m'])}"
         if res.get("thrusts"):
             th = res["thrusts"]
-            line += (f", total thrust {th['before_n']:.2f} N before, {th['carrying_n']:.2f} N carrying, "
-                     f"{th['after_n']:.2f} N after")
+            line += (f", total thrust {th['before_n']:.2f} N before the grasp, {th['carrying_n']:.2f} N carrying "
+                     f"the box, {th['after_n']:.2f} N after the release")
+        if res.get("collisions"):
+            line += f", {res['collisions']} collision steps"
         print(line, flush=True)
         if not res["ok"]:
             print(res["gs_output"], file=sys.stderr)

@@ -36,6 +36,7 @@ class ServoSection(_S):
     url: str = "/dev/ringservo"                 # pyserial URL; a pty path in the HIL bench
     baud: int = 115200
     timeout_s: PosFloat = 0.5
+    connect_timeout_s: PosFloat = 10.0          # wait this long for the board at start (then go on without)
     expected_firmware: str | None = None        # preflight: the version the board must report
     keepalive_hz: PosFloat = 20.0               # target frames also feed the board's 250 ms watchdog
 

@@ -79,6 +79,14 @@ class Service:
             import msgspec
 
             self.servo = open_servo_port(msgspec.structs.replace(cfg.servo, url=self.servo_url))
+            # A Nano resets when its port opens (bootloader ~1-2 s): give it time before missions
+            # arrive; without it, morphing steps are rejected ("servo link down"), never flown.
+            deadline = time.monotonic() + cfg.servo.connect_timeout_s
+            while not self.servo.available() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            if not self.servo.available():
+                log.warning("servo board not available after %.0f s: morphing missions will be rejected "
+                            "until it is", cfg.servo.connect_timeout_s)
         self.loop = ControlLoop(
             model=self.model, controller=controller, fallback=fallback, stage_params=stage, executor=self.executor,
             autopilot=self.autopilot, servo=self.servo, offboard_mode=self.mavlink_section.offboard_mode,
