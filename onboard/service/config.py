@@ -56,6 +56,7 @@ class MissionSection(_S):
     telemetry_rate_hz: PosFloat = 20.0
     gs_loss_timeout_s: PosFloat = 3.0           # no ground-station heartbeat: finish segment, hold
     low_battery_frac: float = 0.15              # land below this remaining fraction
+    state_dropout_land_s: PosFloat = 1.0        # state estimate lost longer than this: land (shorter: hold)
     geofence_min_enu_m: tuple[float, float, float] = (-5.0, -5.0, 0.0)
     geofence_max_enu_m: tuple[float, float, float] = (5.0, 5.0, 3.0)
 

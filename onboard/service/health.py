@@ -1,11 +1,12 @@
 """Motor health from the controller's disturbance estimate.
 
 A rotor that delivers less thrust than commanded shows up in the offset-free NMPC's estimate
-of the external wrench: a missing thrust Δ_j on rotor j is an external force −Δ_j along body z
-and an external torque −Δ_j·(arm_j, yaw_j), i.e. the wrench −H Δ. Inverting the allocation H
-attributes the estimated wrench to the four rotors; a rotor persistently short by more than
-``threshold_frac`` of its command is reported (once) as degraded. The vehicle keeps flying on
-the remaining margin: the observer already compensates the loss.
+of the external wrench w = [f_z(body), τ]: a missing thrust Δ_j on rotor j is the wrench
+−h_j Δ_j, with h_j the allocation column of rotor j. Single-fault isolation: for each rotor the
+least-squares Δ_j that explains w, and the residual; the rotor that explains the estimate best
+(most of its weighted energy) is the suspect. A suspect persistently short by more than
+``threshold_frac`` of its command is reported, once per flight. The vehicle keeps flying on the
+remaining margin: the observer already compensates the loss.
 """
 from __future__ import annotations
 
@@ -44,6 +45,9 @@ class MotorHealthMonitor:
         self.confirm_s = confirm_s
         self.min_thrust_n = min_thrust_n
         self.reported: set[int] = set()
+        self.max_residual_frac = 0.5     # the suspect must explain most of the estimated wrench
+        # weight the torque rows like forces at a typical arm, so no row dominates the fit
+        self._weights = np.array([1.0, 1 / 0.2, 1 / 0.2, 1 / 0.2])
         self._since: dict[int, float] = {}
         self.last_deficit_n = np.zeros(4)
 
@@ -55,18 +59,23 @@ class MotorHealthMonitor:
         motor_xy = params_row[layout.SL_MOTOR_XY].reshape(4, 2)
         h = allocation_matrix(motor_xy, params_row[layout.SL_COG], self.kappa_m, self.spin_ccw)
         f_body_z = float((_rot(quat_wxyz).T @ obs.force_enu_n)[2])
-        wrench = np.concatenate([[f_body_z], obs.torque_flu_nm])
-        deficit = -np.linalg.solve(h, wrench)
+        wrench = np.concatenate([[f_body_z], obs.torque_flu_nm]) * self._weights
+        cols = h * self._weights[:, None]
+        deficit = -(cols.T @ wrench) / np.sum(cols * cols, axis=0)          # per single-rotor hypothesis
+        residual = np.linalg.norm(wrench[:, None] + cols * deficit[None, :], axis=0)
         self.last_deficit_n = deficit
-        report = None
-        for j in range(4):
-            cmd = max(float(thrusts_n[j]), self.min_thrust_n)
-            if deficit[j] / cmd > self.threshold_frac:
-                start = self._since.setdefault(j, t_s)
-                if t_s - start >= self.confirm_s and j not in self.reported:
-                    self.reported.add(j)
-                    report = MotorReport(j + 1, float(deficit[j] / cmd), float(deficit[j]),
-                                         float(self.thrust_max_n - thrusts_n[j]))
-            else:
-                self._since.pop(j, None)
-        return report
+        energy = float(np.linalg.norm(wrench))
+        j = int(np.argmin(residual))
+        cmd = max(float(thrusts_n[j]), self.min_thrust_n)
+        explained = energy > 0 and residual[j] < self.max_residual_frac * energy
+        if not (explained and deficit[j] / cmd > self.threshold_frac):
+            self._since.clear()
+            return None
+        for other in list(self._since):
+            if other != j:
+                del self._since[other]
+        start = self._since.setdefault(j, t_s)
+        if t_s - start < self.confirm_s or self.reported:
+            return None
+        self.reported.add(j)
+        return MotorReport(j + 1, float(deficit[j] / cmd), float(deficit[j]), float(self.thrust_max_n - thrusts_n[j]))

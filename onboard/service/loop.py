@@ -63,7 +63,7 @@ class ControlLoop:
                  rate_hz: float = 100.0, state_timeout_s: float = 0.1, command_timeout_s: float = 1.5,
                  low_battery_frac: float = 0.15, flightlog=None, telemetry: Callable | None = None,
                  telemetry_rate_hz: float = 20.0, servo_keepalive_hz: float = 20.0,
-                 faults=None, event_sink: Callable[[str, str, dict], None] | None = None,
+                 state_dropout_land_s: float = 1.0, faults=None, event_sink: Callable[[str, str, dict], None] | None = None,
                  clock: Callable[[], float] = time.monotonic):
         self.model = model
         self.controller = controller
@@ -105,6 +105,7 @@ class ControlLoop:
         self.events: list[tuple[float, str, str]] = []
         self.stop_when: Callable[[], bool] | None = None   # checked every step (e.g. "mission done")
         self.faults = faults
+        self.state_dropout_land_s = state_dropout_land_s
         self.event_sink = event_sink
         from onboard.service.health import MotorHealthMonitor
 
@@ -212,7 +213,11 @@ class ControlLoop:
             self._event("state_restored", f"state estimate back after {now - self._dropout_since:.2f} s")
             self._dropout_since = None
         if self.phase is FlightPhase.LANDING:
-            return  # the autopilot lands by itself; we do not stream
+            # The autopilot lands by itself; we do not stream (it must not resume offboard).
+            if not self.autopilot.is_armed():
+                self._event("landed", "the failsafe landing is over: disarmed")
+                self.phase = FlightPhase.IDLE
+            return
         snap = self._snapshot(now, est)
         self._supervise(now, snap)
         ref = self.executor.reference(snap)
@@ -373,8 +378,14 @@ class ControlLoop:
         if self._dropout_since is None:
             self._dropout_since = now
             self.stats.state_dropouts += 1
-            self._event("fault", "state estimate lost: streaming stops; the autopilot holds, then lands")
-        # Streaming nothing is the failsafe: the autopilot's offboard-loss rule holds then lands.
+            self._event("fault", "state estimate lost: streaming stops; the autopilot holds")
+        # Streaming nothing is the failsafe: the autopilot's offboard-loss rule holds at once. A short
+        # dropout resumes; a long one lands, and the loop does not take the vehicle back afterwards.
+        if self.phase is FlightPhase.FLYING and now - self._dropout_since > self.state_dropout_land_s:
+            self._event("fault", f"state estimate lost for {now - self._dropout_since:.1f} s: landing")
+            self.executor.abort("state estimate lost")
+            self.phase = FlightPhase.LANDING
+            self._run_command(self.autopilot.land, "land")
 
     # --------------------------------------------------------------------- log
     def _mass_estimate(self):

@@ -95,7 +95,8 @@ class Service:
             low_battery_frac=cfg.mission.low_battery_frac, flightlog=self.flightlog,
             telemetry=self._telemetry if cfg.zenoh is not None else None,
             telemetry_rate_hz=cfg.mission.telemetry_rate_hz, servo_keepalive_hz=cfg.servo.keepalive_hz,
-            faults=cfg.faults, event_sink=self._on_loop_event)
+            state_dropout_land_s=cfg.mission.state_dropout_land_s, faults=cfg.faults,
+            event_sink=self._on_loop_event)
         if cfg.zenoh is not None:
             self._open_zenoh()
         if self.start_mission is not None:

@@ -9,6 +9,11 @@ Retries: every request is idempotent (a size target, a read, a config write), so
 without a reply after ``retry_period_s`` is sent again with the same sequence number, until
 its reply arrives or its timeout ends; a late reply to an earlier copy completes it too.
 
+Silent port: a port that opened but delivers no valid frame for ``reopen_after_silence_s``
+(a stale pty behind a symlink, a wedged adapter, a board that stopped talking) is closed and
+opened again (counted in ``silent_reopens``); keep it above a Nano's ~2 s bootloader, since
+opening the port resets it.
+
 Keepalive: with ``keepalive_period_s`` set, the reader thread pings the board so that its
 250 ms watchdog stays quiet while the caller is idle. The board never acts on a ping, so a dead
 caller cannot leave a stale command running; set it to None to let the watchdog trip.
@@ -50,6 +55,7 @@ class ServoLinkConfig:
     reconnect_period_s: float = 0.1
     keepalive_period_s: float | None = 0.1
     silence_timeout_s: float = 0.5  # no frame this long while open -> CONNECTING
+    reopen_after_silence_s: float | None = 3.0  # no frame this long while open -> re-open; None: never
     read_timeout_s: float = 0.02
 
     def __post_init__(self) -> None:
@@ -58,9 +64,9 @@ class ServoLinkConfig:
         if not isinstance(self.baudrate, int) or self.baudrate <= 0:
             raise ConfigError(f"servo link: baudrate must be a positive integer, got {self.baudrate!r}")
         for name in ("call_timeout_s", "reconnect_period_s", "silence_timeout_s", "read_timeout_s",
-                     "keepalive_period_s", "retry_period_s"):
+                     "keepalive_period_s", "retry_period_s", "reopen_after_silence_s"):
             v = getattr(self, name)
-            if v is None and name in ("keepalive_period_s", "retry_period_s"):
+            if v is None and name in ("keepalive_period_s", "retry_period_s", "reopen_after_silence_s"):
                 continue
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(f"servo link: {name} must be a positive number of seconds, got {v!r}")
@@ -86,6 +92,8 @@ class ServoLinkCounters:
     retries: int = 0         # requests sent again because no reply came within retry_period_s
     error_replies: int = 0
     reconnects: int = 0
+    silent_reopens: int = 0  # port re-opened because it delivered no valid frame for reopen_after_silence_s
+    open_failures: int = 0   # attempts to open the port that failed (missing device, permissions, ...)
     telemetry_gaps: int = 0  # STATE frames missing according to their sequence numbers
 
 
@@ -126,6 +134,8 @@ class ServoLink:
         self._ever_connected = False
         self._last_rx_s = 0.0
         self._last_tx_s = 0.0
+        self._opened_s = 0.0  # when the current port was opened
+        self._open_failing = False  # the last open attempt failed (log only the first of a series)
 
     # -- lifecycle ------------------------------------------------------------------------------
     def start(self) -> "ServoLink":
@@ -313,8 +323,13 @@ class ServoLink:
             port.reset_input_buffer()
             port.write(b"\x00")  # terminate whatever half frame the board may hold
         except (serial.SerialException, OSError, ValueError) as exc:
-            log.debug("servo link: cannot open %s: %s", cfg.port_url, exc)
+            with self._lock:
+                self._counters.open_failures += 1
+            (log.debug if self._open_failing else log.info)("servo link: cannot open %s: %s (retrying every "
+                                                            "%.2f s)", cfg.port_url, exc, cfg.reconnect_period_s)
+            self._open_failing = True
             return None
+        self._open_failing = False
         return port
 
     def _run(self) -> None:
@@ -330,7 +345,7 @@ class ServoLink:
                 with self._port_lock:
                     self._port = port
                 parser = p.StreamParser()
-                self._last_rx_s = time.monotonic()
+                self._last_rx_s = self._opened_s = time.monotonic()
                 with self._lock:
                     if self._ever_connected:
                         self._counters.reconnects += 1
@@ -348,6 +363,16 @@ class ServoLink:
 
     def _housekeeping(self) -> None:
         now = time.monotonic()
+        reopen_s = self.config.reopen_after_silence_s
+        if reopen_s is not None and self._port is not None and now - self._last_rx_s > reopen_s:
+            since = "it opened" if self._last_rx_s <= self._opened_s else "the last one"
+            log.warning("servo link %s: no valid frame for %.1f s (since %s): re-opening the port",
+                        self.config.port_url, now - self._last_rx_s, since)
+            self._drop_port()
+            with self._lock:
+                self._counters.silent_reopens += 1
+            self._set_state(ServoLinkState.RECONNECTING if self._ever_connected else ServoLinkState.CONNECTING)
+            return
         if self._state is ServoLinkState.CONNECTED and now - self._last_rx_s > self.config.silence_timeout_s:
             log.warning("servo link %s: board silent for %.2f s", self.config.port_url, now - self._last_rx_s)
             self._set_state(ServoLinkState.CONNECTING)

@@ -115,3 +115,67 @@ def test_that_losing_the_ground_station_mid_mission_finishes_the_segment_then_ho
         status = rig.service_status()
     assert status["mission"] == "aborted"
     assert any(e["kind"] == "gs_lost" for e in status["events"])
+
+
+HOVER_MISSION = [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 14.0}, {"type": "land"}]
+
+
+def test_that_a_long_state_estimate_dropout_holds_then_lands_and_is_not_taken_back(tmp_path):
+    from onboard.service.flightlog import read_flight_log
+
+    mission = _mission(tmp_path, "hover", HOVER_MISSION)
+    cfg = RigConfig(workdir=tmp_path / "rig", zenoh=False, servo_board="shared-lib", mission=mission,
+                    exit_when_done=True, duration_s=90,
+                    sim={"faults": [{"kind": "estimate_dropout", "start_s": 9.0, "duration_s": 6.0}],
+                         "offboard": {"hold_time_s": 2.0}})
+    with HilRig(cfg) as rig:
+        _wait(lambda: rig.sim_status()["mode"] == "AUTO_LOITER", 30, "the hold when the estimate is lost")
+        _wait(lambda: rig.sim_status()["mode"] == "AUTO_LAND", 5, "the landing")
+        final = _wait(lambda: (s := rig.sim_status())["on_ground"] and not s["armed"] and s, 25, "landed")
+        time.sleep(3.0)  # the estimate returns at 15 s: the vehicle stays on the ground
+        after = rig.sim_status()
+        rig.service.wait(30)
+    assert not final["crashed"] and after["on_ground"] and not after["armed"]
+    kinds = [m["message"] for m in read_flight_log(rig.flight_logs()[-1])["/events"].messages]
+    assert any("state estimate lost for" in k for k in kinds), kinds
+
+
+def test_that_low_battery_makes_the_vehicle_land(tmp_path):
+    mission = _mission(tmp_path, "hover", HOVER_MISSION)
+    cfg = RigConfig(workdir=tmp_path / "rig", zenoh=False, servo_board="shared-lib", mission=mission,
+                    exit_when_done=True, duration_s=90,
+                    service={"mission": {"low_battery_frac": 0.95}})   # ~6 s of hover uses 5 %
+    with HilRig(cfg) as rig:
+        t0 = time.monotonic()
+        _wait(lambda: _flying(rig.sim_status()), 30, "the take-off")
+        final = _wait(lambda: (s := rig.sim_status())["on_ground"] and not s["armed"] and s, 40, "the landing")
+        flown_s = time.monotonic() - t0
+        rig.service.wait(30)
+        status = rig.service_status()
+    assert not final["crashed"]
+    assert flown_s < 25  # well before the 14 s hold had ended
+    assert any("low battery" in e["message"] for e in status["events"])
+
+
+def test_that_a_motor_losing_30_percent_is_reported_and_the_flight_goes_on(tmp_path):
+    from onboard.service.flightlog import read_flight_log
+
+    mission = _mission(tmp_path, "hover", HOVER_MISSION)
+    cfg = RigConfig(workdir=tmp_path / "rig", zenoh=False, servo_board="shared-lib", mission=mission,
+                    exit_when_done=True, duration_s=90,
+                    sim={"faults": [{"kind": "motor_loss", "start_s": 9.0, "motor_index": 2,
+                                     "thrust_lost_fraction": 0.3}]})
+    with HilRig(cfg) as rig:
+        assert rig.service.wait(90) == 0, rig.service.output()   # mission completed
+        final = rig.sim_status()
+    assert not final["crashed"] and final["on_ground"]
+    log = read_flight_log(rig.flight_logs()[-1])
+    reports = [m for m in log["/events"].messages if m["kind"] == "motor_degraded"]
+    assert len(reports) == 1 and reports[0]["data"]["motor"] == 3, reports
+    assert 0.2 < reports[0]["data"]["deficit_frac"] < 0.4
+    # it held its position through the fault
+    st, ref = log["/state"].array("pos_enu_m"), log["/reference"].array("pos_enu_m")
+    t = log["/state"].t_s
+    t_fault = reports[0]["t_s"]
+    window = (t > t_fault - 2) & (t < t_fault + 4)
+    assert np.max(np.linalg.norm(st[window] - ref[window], axis=1)) < 0.2

@@ -61,7 +61,7 @@ class NmpcConfig:
     dob_force_time_constant_s: float = 0.2
     dob_torque_time_constant_s: float = 0.2
     dob_max_force_n: float = 5.0
-    dob_max_torque_nm: float = 0.3
+    dob_max_torque_nm: float = 0.8          # a rotor losing 30 % of 6.5 N at a 0.2 m arm is ~0.4 N·m
 
     def __post_init__(self):
         def need(cond: bool, field: str, what: str):
