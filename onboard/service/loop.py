@@ -113,6 +113,7 @@ class ControlLoop:
         self.motor_health = MotorHealthMonitor(model.spin_ccw, model.kappa_m, rotor.thrust_max_n)
         self._flying_since: float | None = None
         self._fault_injected = False
+        self._not_offboard_since: float | None = None
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
@@ -336,6 +337,16 @@ class ControlLoop:
                 self.executor.abort(self._commander_error)
                 self.phase = FlightPhase.IDLE
                 self._commander_error = None
+        if self.phase is FlightPhase.FLYING and self.autopilot.is_armed() and not self.autopilot.is_offboard():
+            # Someone else (ground-station safety link, RC, autopilot failsafe) took the vehicle:
+            # after a grace period (a failsafe hold we caused resumes by itself) stop streaming.
+            self._not_offboard_since = self._not_offboard_since or now
+            if now - self._not_offboard_since > 1.0:
+                self._event("override", "the autopilot left offboard: mission aborted, the autopilot has the vehicle")
+                self.executor.abort("autopilot left offboard")
+                self.phase = FlightPhase.LANDING
+        else:
+            self._not_offboard_since = None
         if self.phase is FlightPhase.FLYING and not self.autopilot.is_armed():
             self._event("disarmed", "the autopilot is disarmed")
             self.phase = FlightPhase.IDLE

@@ -95,3 +95,32 @@ def test_that_one_ground_station_sees_and_commands_two_vehicles(tmp_path):
     z_a = read_flight_log(a.flight_logs()[-1])["/state"].array("pos_enu_m")[:, 2]
     z_b = read_flight_log(b.flight_logs()[-1])["/state"].array("pos_enu_m")[:, 2]
     assert z_b.max() > 0.7 and z_a.max() < 0.05
+
+
+def test_that_the_mavsdk_safety_link_lands_and_kills_while_the_onboard_service_flies(tmp_path):
+    with HilRig(RigConfig(workdir=tmp_path / "rig", servo_board="shared-lib", zenoh=False,
+                          autostart="builtin")) as rig:
+        url = f"udpin://127.0.0.1:{rig.gcs_port}"
+        deadline = time.monotonic() + 30
+        while not ((st := rig.sim_status())["armed"] and st["pos_enu_m"][2] > 0.8):
+            assert time.monotonic() < deadline, "never took off"
+            time.sleep(0.05)
+        land = rig.gs("land", "--mavlink", url, "--timeout-s", "5")
+        assert land.returncode == 0, land.stdout + land.stderr
+        deadline = time.monotonic() + 3
+        while rig.sim_status()["mode"] != "AUTO_LAND":
+            assert time.monotonic() < deadline, "LAND not taken"
+            time.sleep(0.05)
+        time.sleep(1.5)
+        # the onboard service saw the override and stopped streaming: the autopilot keeps landing
+        assert rig.sim_status()["mode"] == "AUTO_LAND"
+        kill = rig.gs("kill", "--mavlink", url, "--timeout-s", "5")
+        assert kill.returncode == 0, kill.stdout + kill.stderr
+        deadline = time.monotonic() + 1.0   # the status file is rewritten every 0.2 s
+        while (st := rig.sim_status())["armed"]:
+            assert time.monotonic() < deadline, "kill not taken"
+            time.sleep(0.05)
+        assert st["kill_count"] >= 1
+        rig.stop_service()
+        events = [e["kind"] for e in rig.service_status()["events"]]
+    assert "override" in events

@@ -77,3 +77,26 @@ def test_that_the_onboard_service_flies_the_builtin_sequence_in_hil(sim_vehicle,
     assert size.min() < 0.29 and size.max() > 0.41
     assert np.ptp(state[:, 0]) > 2.5
     assert status["fallback_steps"] == 0
+
+
+@pytest.mark.parametrize("offboard_mode", ["motors", "rates"])
+def test_that_both_offboard_modes_fly_hover_and_morph(offboard_mode, sim_vehicle, processes, tmp_path):
+    """motors: SET_ACTUATOR_CONTROL_TARGET; rates: SET_ATTITUDE_TARGET (body rates + thrust), which the
+    sim autopilot turns into motor thrusts with its own rate controller, as stock PX4 would."""
+    from onboard.service.flightlog import read_flight_log
+
+    mission = tmp_path / "hover_morph.toml"
+    mission.write_text('schema_version = 1\nmission_id = "hover-morph"\n'
+                       '[[steps]]\ntype = "takeoff"\naltitude_m = 1.0\n[[steps]]\ntype = "morph"\nsize_m = 0.284\n'
+                       '[[steps]]\ntype = "morph"\nsize_m = 0.414\n[[steps]]\ntype = "land"\n')
+    sim, status, log_path = fly(sim_vehicle, processes, tmp_path, mission=str(mission), offboard_mode=offboard_mode,
+                                board="shared-lib")
+    assert status["mission"] == "completed" and not sim.status()["crashed"]
+    log = read_flight_log(log_path)
+    modes = {m.get("mode") for m in log["/commands"].messages}
+    assert modes == {offboard_mode}
+    flying = np.array([m.get("phase") == "flying" for m in log["/commands"].messages])
+    err = np.linalg.norm(log["/state"].array("pos_enu_m") - log["/reference"].array("pos_enu_m"), axis=1)[flying]
+    assert np.max(err) < 0.15, np.max(err)
+    size = log["/size"].array("size_m")
+    assert size.min() < 0.29 and size[-1] > 0.41
