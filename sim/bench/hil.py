@@ -22,6 +22,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import queue
 import shutil
 import subprocess
@@ -34,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from onboard.errors import LinkError, RingRotorError
+from sim.autopilot.config import EstimateCfg
 from sim.bench.common import distribution, print_table, progress, results_dir, write_json
 from sim.hil import REPO_ROOT, HilRig, RigConfig
 
@@ -45,7 +47,7 @@ BENCH_BATTERY_MAH = 1_000_000.0   # a sim battery no bench runs down (sim/batter
 FIGURE8 = dict(v_max_m_s=1.5, size_m=None, length_m=3.0, width_m=1.5)   # size None: morphs continuously
 
 
-def _positive(text: str) -> float:
+def positive_float(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
@@ -57,10 +59,10 @@ def _positive(text: str) -> float:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
-    p.add_argument("--duration-s", type=_positive, default=60.0, help="length of the flight (default 60 s)")
+    p.add_argument("--duration-s", type=positive_float, default=60.0, help="length of the flight (default 60 s)")
     p.add_argument("--servo-board", choices=("auto", "simavr", "shared-lib"), default="auto",
                    help="simulated servo board (default auto: simavr where built)")
-    p.add_argument("--sample-s", type=_positive, default=0.5, help="CPU/memory sampling period (default 0.5 s)")
+    p.add_argument("--sample-s", type=positive_float, default=0.5, help="CPU/memory sampling period (default 0.5 s)")
     p.add_argument("--out", type=Path, default=None, help="JSON path (default results/bench_hil.json)")
 
 
@@ -345,6 +347,14 @@ def loop_figures(solver: list[dict]) -> dict:
     }
 
 
+def above_running_min(values: np.ndarray, window: int) -> np.ndarray:
+    """Each value minus the smallest of the ``window`` values up to it (NaNs dropped). For the
+    state delay (receive time minus the sim's stamp, offset unknown): the variable part — sim
+    lateness and queueing — with the sim's re-anchoring steps forgotten after a window."""
+    v = values[np.isfinite(values)]
+    return np.array([x - v[max(0, i - window + 1):i + 1].min() for i, x in enumerate(v)])
+
+
 def process_rows(summary: dict) -> list[list]:
     return [[name, s["cpu_pct_mean"], s["cpu_pct_max"], s["rss_mb_mean"], s["rss_mb_max"]]
             for name, s in summary.items()]
@@ -389,17 +399,18 @@ def _tracking(state: list[dict], ref: list[dict]) -> dict:
     return {"mean": float(np.mean(err)), "max": float(np.max(err))} if err else {"mean": None, "max": None}
 
 
-def measure_flight(args, show: bool) -> dict:
+def measure_flight(args) -> dict:
     workdir = results_dir("bench_hil")
     mission, estimate_s = flight_mission(args.duration_s)
-    with progress("bench hil", total=1.0, enabled=show) as update:
+    load_before = os.getloadavg()
+    with progress("bench hil", total=1.0) as update:
         update(0.0, "bench hil: NMPC solver cache")
         ensure_solver()
         update(0.02, "bench hil: starting the sim vehicle and the onboard service")
         rig = start_rig(workdir, args.servo_board)
         try:
             with Operator(rig.zenoh_endpoint) as op:
-                sampler = ProcessSampler({"sim": rig.sim.ps(), "onboard": rig.service.ps(), "bench": _self()},
+                sampler = ProcessSampler({"sim": rig.sim.ps(), "onboard": rig.service.ps(), "bench": this_process()},
                                          args.sample_s).start()
                 kind = board_kind(rig)
                 update(0.05, f"bench hil: flying {mission.mission_id} (~{estimate_s:.0f} s)")
@@ -418,27 +429,30 @@ def measure_flight(args, show: bool) -> dict:
         topics = read_topics(logs[-1], ("/solver", "/commands", "/links", "/state", "/reference"))
         update(1.0, "bench hil: done")
     t0, t1 = _flight_window(topics["/commands"])
-    delay = [r["mavlink"].get("state_delay_s") for r in _in(topics["/links"], t0, t1)]
+    delay_s = column([r["mavlink"] for r in _in(topics["/links"], t0, t1)], "state_delay_s")
     return {
         "bench": "hil", "duration_s_requested": args.duration_s, "flight_s": round(t1 - t0, 2),
         "mission": {"id": mission.mission_id, "description": mission.description, "estimate_s": round(estimate_s, 1),
                     "outcome": outcome, "message": message},
         "servo_board": kind, "controller": "nmpc",
         "loop": loop_figures(_in(topics["/solver"], t0, t1)),
-        "state_delay_above_min_ms": distribution(1e3 * d for d in delay if d is not None and math.isfinite(d)),
+        "sim_state_age_ms": {"estimator_latency": 1e3 * EstimateCfg().latency_s,   # configured, constant
+                             "delay_above_running_min": distribution(1e3 * above_running_min(delay_s, 20))},
         "tracking_error_m": _tracking(_in(topics["/state"], t0, t1), _in(topics["/reference"], t0, t1)),
         "service": {k: status.get(k) for k in ("steps", "deadline_misses", "fallback_steps", "state_dropouts")},
         "processes": sampler.summary(t0, t1),
         "links": links,
         "sim": {"overruns": sim_status["loop"]["overruns"], "max_lateness_ms": sim_status["loop"]["max_lateness_ms"],
                 "crashed": sim_status["crashed"], "failed": sim_status["failed"]},
+        "machine": {"cpus": os.cpu_count(), "loadavg_1min_before": round(load_before[0], 2),
+                    "loadavg_1min_after": round(os.getloadavg()[0], 2)},
         "flight_log": str(logs[-1]),
         "_samples": {"period_ms": column(_in(topics["/solver"], t0, t1), "period_ms"),
                      "latency_ms": column(_in(topics["/solver"], t0, t1), "latency_ms")},
     }
 
 
-def _self():
+def this_process():
     import psutil
 
     return psutil.Process()
@@ -483,7 +497,9 @@ def _table(r: dict) -> None:
         ["NMPC solve median / p99", f"{lp['solve_ms']['median']:.3f} / {lp['solve_ms']['p99']:.3f} ms"],
         ["latency median / p99", f"{lp['latency_ms']['median']:.3f} / {lp['latency_ms']['p99']:.3f} ms "
                                  "(state receive → command sent)"],
-        ["sim state delay median / p99", _pair(r["state_delay_above_min_ms"]) + " ms above the minimum"],
+        ["sim state age", f"{r['sim_state_age_ms']['estimator_latency']:.1f} ms estimator latency + "
+                          f"{_pair(r['sim_state_age_ms']['delay_above_running_min'])} ms (median / p99 delay "
+                          "above its 2 s minimum)"],
         ["tracking error mean / max", f"{r['tracking_error_m']['mean']:.3f} / {r['tracking_error_m']['max']:.3f} m"],
         ["sim overruns", f"{r['sim']['overruns']} (max lateness {r['sim']['max_lateness_ms']:.1f} ms)"],
     ]
@@ -493,21 +509,41 @@ def _table(r: dict) -> None:
                 title="processes during the flight (% of one core)")
 
 
+def warnings(result: dict) -> list[str]:
+    """What makes a run's figures not what was asked for (shown under the table, in the JSON)."""
+    out = []
+    links, machine = result["links"], result["machine"]
+    if links["servo_state_changes"] or links["servo_reconnects"]:
+        out.append(f"the servo link changed state {links['servo_state_changes']} times (board silent?): "
+                   "part of the flight did not morph")
+    if links["telemetry_gaps"] or links["presence_lost"]:
+        out.append(f"Zenoh: {links['telemetry_gaps']} telemetry gaps > {Operator.GAP_S:g} s, "
+                   f"{links['presence_lost']} presence losses")
+    if max(machine["loadavg_1min_before"], machine["loadavg_1min_after"]) > machine["cpus"]:
+        out.append(f"the machine was loaded by other work (load average up to "
+                   f"{max(machine['loadavg_1min_before'], machine['loadavg_1min_after']):.1f} on "
+                   f"{machine['cpus']} cores): timing figures are pessimistic")
+    return out
+
+
 def _pair(d: dict) -> str:
     return "-" if d.get("median") is None else f"{d['median']:.3f} / {d['p99']:.3f}"
 
 
 def run(args) -> int:
-    show = True
-    result = measure_flight(args, show)
+    result = measure_flight(args)
     samples = result.pop("_samples")
     out = args.out or results_dir() / "bench_hil.json"
     result["png"] = str(plot(samples, out.with_suffix(".png")))
+    result["warnings"] = warnings(result)
     write_json(out, result)
     if args.json:
         print(json.dumps(result, indent=2))
     else:
         _table(result)
+        for w in result["warnings"]:
+            print(f"WARNING: {w}")
         print(f"\nwrote {out} and {result['png']}")
-    ok = result["mission"]["outcome"] == "completed" and not result["sim"]["crashed"]
+    servo_lost = result["links"]["servo_state_changes"] > 0
+    ok = result["mission"]["outcome"] == "completed" and not result["sim"]["crashed"] and not servo_lost
     return 0 if ok else 1

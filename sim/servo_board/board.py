@@ -38,6 +38,7 @@ from sim.servo_board.wire import SerialFaultConfig, SerialWire, WireCounters
 log = logging.getLogger(__name__)
 
 LOOP_DT_S = 1.0 / 400.0
+UART_SILENCE_S = 1.0  # the firmware sends STATE at 50 Hz: this long without a byte means it is stalled
 PULSE_FRAME_TICKS = 4  # the firmware latches a new pulse width every 10 ms servo frame
 BoardKind = Literal["simavr", "shared-lib"]
 
@@ -223,6 +224,7 @@ class SimavrServoBoard(ServoBoardSim):
         self._last_mv = -1
         self._uart_path: str | None = None
         self._uart_ready = threading.Event()
+        self.uart_silences = 0  # times the firmware's UART was silent for UART_SILENCE_S (host program stalled)
 
     @staticmethod
     def available() -> bool:
@@ -231,6 +233,12 @@ class SimavrServoBoard(ServoBoardSim):
     def pulse_us(self) -> float:
         with self._lock:
             return self._pulse_us
+
+    @property
+    def host_pid(self) -> int | None:
+        """The simavr host program's process id (None when not running)."""
+        proc = self._proc
+        return proc.pid if proc is not None else None
 
     def _start(self) -> None:
         host = core_lib.require(core_lib.simavr_host_program())
@@ -320,16 +328,27 @@ class SimavrServoBoard(ServoBoardSim):
             tty.setraw(uart, termios.TCSANOW)
             self._wire.open()
             to_uart = b""
+            last_uart_s, silent = time.monotonic(), False
             while not self._stop_evt.is_set():
                 self._wire.service()
                 readable = self._exchange([uart], 0.02, [uart] if to_uart else [])
+                now = time.monotonic()
                 if uart in readable:
                     try:
                         self._wire.write_to_host(os.read(uart, 4096))
+                        last_uart_s = now
                     except BlockingIOError:
                         pass
                     except OSError:  # the host program closed its pty: it is exiting
                         break
+                if not silent and now - last_uart_s > UART_SILENCE_S:
+                    silent = True
+                    self.uart_silences += 1
+                    log.warning("simavr board: no byte from the firmware's UART for %.1f s (host program "
+                                "stalled?)", UART_SILENCE_S)
+                elif silent and last_uart_s == now:
+                    silent = False
+                    log.info("simavr board: the firmware's UART is talking again")
                 if self._wire.fileno() in readable:
                     to_uart += self._wire.read_from_host()
                 if to_uart:

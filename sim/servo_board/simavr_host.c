@@ -312,7 +312,11 @@ int main(int argc, char **argv)
     avr_cycle_timer_register_usec(avr, 1000, sample_cb, NULL);
 
     pty_open();
-    uint64_t t0 = now_ns(), next_io_ns = 0;
+    /* Pacing: "ahead" = simulated time - wall time since t0 (signed). When the host was not
+     * scheduled for a while (a loaded machine), move the anchor t0 FORWARD so the lag is cut to
+     * MAX_LAG_NS: simulated time then resumes at 1x instead of sprinting to catch up. */
+    int64_t t0 = (int64_t)now_ns();
+    uint64_t next_io_ns = 0;
     int state = cpu_Running;
     while (!stop_requested) {
         for (int i = 0; i < 256 && state != cpu_Done && state != cpu_Crashed; i++)
@@ -325,14 +329,14 @@ int main(int argc, char **argv)
         if (sim_ns < next_io_ns)
             continue;
         next_io_ns = sim_ns + IO_PERIOD_NS;
-        int64_t ahead = (int64_t)sim_ns - (int64_t)(now_ns() - t0);
+        int64_t ahead = (int64_t)sim_ns - ((int64_t)now_ns() - t0);
         if (ahead < -MAX_LAG_NS) { /* overloaded host: slip instead of racing to catch up */
-            t0 -= (uint64_t)(-ahead - MAX_LAG_NS);
+            t0 += -ahead - MAX_LAG_NS; /* now ahead == -MAX_LAG_NS */
             g.slips++;
         }
         do {
             service_io(ahead);
-            ahead = (int64_t)sim_ns - (int64_t)(now_ns() - t0);
+            ahead = (int64_t)sim_ns - ((int64_t)now_ns() - t0);
         } while (ahead > 0 && !stop_requested);
         if (getppid() != parent)
             break;

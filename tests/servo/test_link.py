@@ -79,6 +79,9 @@ def test_that_invalid_link_settings_name_the_field():
         ServoLinkConfig("loop://", call_timeout_s=0)
     with pytest.raises(ConfigError, match="bogus"):
         ServoLinkConfig.from_mapping({"port_url": "/dev/ringservo", "bogus": 1})
+    with pytest.raises(ConfigError, match="reopen_after_silence_s"):
+        ServoLinkConfig("loop://", reopen_after_silence_s=-1.0)
+    assert ServoLinkConfig("loop://", reopen_after_silence_s=None).reopen_after_silence_s is None
     assert ServoLinkConfig.from_mapping({"port_url": "/dev/ringservo"}).baudrate == 115200
 
 
@@ -87,5 +90,6 @@ def test_that_a_closed_link_cannot_be_reopened_and_an_absent_device_times_out(tm
     with pytest.raises(LinkTimeout):
         link.open(timeout_s=0.3)
     assert link.state is ServoLinkState.CLOSED
+    assert link.counters().open_failures >= 2  # retried every reconnect_period_s
     with pytest.raises(LinkError):
         link.open()
