@@ -35,7 +35,10 @@ class AutopilotPortAdapter:
         return 1.0 if not math.isfinite(value) else float(value)
 
     def arm(self, timeout_s: float) -> None:
+        """Arm, and wait until the autopilot's heartbeat says so (the ACK alone leaves the 1 Hz
+        armed flag stale, and the loop would take the vehicle for disarmed)."""
         self.link.arm(timeout_s)
+        self.link.wait_for(lambda s: s.armed, max(timeout_s, 1.5), "armed in the heartbeat")
 
     def disarm(self, timeout_s: float) -> None:
         self.link.disarm(timeout_s)

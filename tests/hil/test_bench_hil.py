@@ -1,0 +1,83 @@
+"""``ringrotor-sim bench hil`` and ``bench soak`` in quick mode: real processes, the JSON they
+write and that its figures are sane (a 100 Hz loop, a completed flight, plausible CPU/RSS)."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from .conftest import REPO_ROOT
+
+pytestmark = pytest.mark.hil
+
+HOP = """schema_version = 1
+mission_id = "hop"
+[[steps]]
+type = "takeoff"
+altitude_m = 0.6
+[[steps]]
+type = "morph"
+size_m = 0.30
+[[steps]]
+type = "land"
+"""
+
+
+def bench(tmp_path, *args: str, timeout_s: float = 240.0) -> dict:
+    out = tmp_path / "result.json"
+    proc = subprocess.run([sys.executable, "-m", "sim.cli", "bench", *args, "--json", "--out", str(out)],
+                          cwd=REPO_ROOT, capture_output=True, text=True, timeout=timeout_s,
+                          env={**os.environ, "RINGROTOR_RESULTS_DIR": str(tmp_path / "results")})
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    printed = json.loads(proc.stdout)
+    assert printed == json.loads(out.read_text())
+    assert (tmp_path / "result.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    return printed
+
+
+def check_processes(processes: dict) -> None:
+    for name in ("sim", "onboard", "bench"):
+        p = processes[name]
+        assert 0.0 < p["cpu_pct_mean"] <= p["cpu_pct_max"] <= 100.0 * (os.cpu_count() or 1), (name, p)
+        assert 10.0 < p["rss_mb_mean"] <= p["rss_mb_max"] < 2000.0, (name, p)
+
+
+def test_that_the_quick_hil_bench_reports_a_100_hz_loop_and_its_latency(tmp_path):
+    r = bench(tmp_path, "hil", "--duration-s", "15")
+    assert r["mission"]["outcome"] == "completed"
+    assert 12.0 < r["flight_s"] < 45.0
+    lp = r["loop"]
+    assert lp["steps"] > 100 * 10
+    assert 9.5 < lp["period_ms"]["median"] < 10.5
+    assert lp["period_ms"]["std"] < 5.0 and lp["jitter_abs_ms"]["p99"] < 25.0
+    assert 0 <= lp["deadline_misses"] < 0.25 * lp["steps"]
+    assert 0.0 < lp["latency_ms"]["median"] <= lp["latency_ms"]["p99"] < 60.0
+    assert 0.0 < lp["solve_ms"]["median"] < 10.0
+    assert r["sim_state_age_ms"]["estimator_latency"] > 0
+    assert r["sim_state_age_ms"]["delay_above_running_min"]["n"] > 50
+    assert r["tracking_error_m"]["max"] < 0.3
+    assert not r["sim"]["crashed"]
+    check_processes(r["processes"])
+    assert r["service"]["fallback_steps"] == 0
+
+
+def test_that_the_quick_soak_repeats_the_mission_and_reports_memory_over_time(tmp_path):
+    mission = tmp_path / "hop.toml"
+    mission.write_text(HOP)
+    r = bench(tmp_path, "soak", "--minutes", "0.5", "--mission", str(mission), "--sample-s", "1")
+    m = r["missions"]
+    assert m["sent"] >= 2 and m["completed"] == m["sent"]
+    assert [f["mission_id"] for f in m["list"]] == [f"hop-{k}" for k in range(1, m["sent"] + 1)]
+    assert 30.0 <= r["duration_s"] < 90.0
+    assert set(r["reconnects"]) >= {"servo_link", "mavlink_not_connected_samples", "zenoh_telemetry_gaps",
+                                    "zenoh_presence_lost", "gs_lost_events"}
+    assert r["reconnects"]["servo_link"] == 0 and r["reconnects"]["zenoh_telemetry_gaps"] == 0
+    assert isinstance(r["deadline_misses"]["total"], int)
+    assert r["deadline_misses"]["total"] < 0.25 * r["deadline_misses"]["steps"]
+    check_processes(r["processes"])
+    series = r["series"]["onboard"]
+    assert len(series) >= 20 and series[0]["t_s"] < series[-1]["t_s"]
+    assert r["sim"]["battery_remaining"] > 0.95   # the big sim battery: no mission runs it down
