@@ -190,6 +190,7 @@ class Service:
         status = self.link.autopilot_status()
         mav = self.link.stats()
         servo_stats = self.servo.stats() if self.servo is not None else {}
+        servo_link = servo_stats.get("link", {})
         tel = Telemetry(
             vehicle_id=self.cfg.vehicle_id, t_s=snap.t_s,
             pose=Pose(tuple(map(float, snap.pos_enu_m)), tuple(map(float, snap.quat_wxyz))),
@@ -202,9 +203,9 @@ class Service:
             mission=self.executor.status(),
             mavlink=LinkStatus(state=self.link.state.value, rx=mav.rx_messages, tx=mav.tx_messages,
                                errors=mav.bad_crc + mav.signing_rejected),
-            servo=LinkStatus(state=str(servo_stats.get("state", "off")), rx=int(servo_stats.get("rx_frames", 0)),
-                             tx=int(servo_stats.get("tx_frames", 0)), errors=int(servo_stats.get("crc_errors", 0)),
-                             reconnects=int(servo_stats.get("reconnects", 0))),
+            servo=LinkStatus(state=str(servo_stats.get("state", "off")), rx=int(servo_link.get("frames_rx", 0)),
+                             tx=int(servo_link.get("frames_tx", 0)), errors=int(servo_link.get("crc_errors", 0)),
+                             reconnects=int(servo_link.get("reconnects", 0))),
             solver=SolverStats(controller=loop.active_controller, status=out.status.value if out else "",
                                solve_ms=float(out.solve_ms) if out else 0.0),
         )
