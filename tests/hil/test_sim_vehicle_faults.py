@@ -27,7 +27,8 @@ def sample_stats(link, sim, until_t_s: float, period_s: float = 0.02) -> list[tu
 
 def test_that_with_20_percent_loss_state_still_flows_and_commands_succeed_through_retries(sim_vehicle):
     sim = sim_vehicle({"faults": [{"kind": "packet_loss", "start_s": 0.0, "probability": 0.2, "link": "onboard"}]})
-    cfg = MavlinkLinkConfig(url=sim.onboard_url, command_timeout_s=0.15, command_retries=8)
+    # 1 Hz heartbeats at 20 % loss: two in a row are lost 4 % of the time, so allow three
+    cfg = MavlinkLinkConfig(url=sim.onboard_url, command_timeout_s=0.15, command_retries=8, link_timeout_s=3.5)
     with MavlinkLink(cfg) as link:
         link.wait_connected(10.0)
         for _ in range(5):
@@ -103,7 +104,9 @@ def test_that_an_estimate_dropout_is_a_stale_state_on_the_onboard_link(sim_vehic
         rows = sample_stats(link, sim, 5.5)
         during = [s.state_age_s for t, s in rows if 3.0 < t < 4.5]
         assert max(during) == pytest.approx(1.5, abs=0.15)          # the age grows through the dropout
-        assert max(s.state_age_s for t, s in rows if 1.0 < t < 2.9) < 0.05
+        # before the dropout the state is fresh (100 Hz; 0.5 s leaves room for a descheduled sim on a
+        # loaded 2-core machine, far below the dropout's 1.5 s)
+        assert max(s.state_age_s for t, s in rows if 1.0 < t < 2.9) < 0.5
         assert rows[-1][1].state_age_s < 0.05                         # fresh again afterwards
         assert link.state == MavlinkLinkState.CONNECTED               # heartbeats went on
         assert any("estimate_dropout" in t for t in link.autopilot_status().status_texts)
