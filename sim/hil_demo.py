@@ -25,7 +25,10 @@ EXPERIMENTS = (
      (0.0, 0.0, 0.0)),
     ("grasp", "grasp, carry, release the express box", "missions/grasp_transport.toml",
      "sim/worlds/grasp_transport.toml", (0.0, 0.0, 0.0)),
+    ("grasp_unknown", "the same with the box's mass unknown (estimated in flight)",
+     "missions/grasp_unknown_mass.toml", "sim/worlds/grasp_transport.toml", (0.0, 0.0, 0.0)),
 )
+BOX_TRUE_MASS_KG = 0.20   # the sim world's express box (onboard/interface/objects.toml)
 
 
 def thrust_levels(log_path: Path) -> dict:
@@ -47,9 +50,12 @@ def thrust_levels(log_path: Path) -> dict:
         return float(np.mean(total[sel])) if sel.any() else None
 
     est = pay.array("mass_estimate_kg")
+    carrying = (pay.t_s > t_on + 3.0) & (pay.t_s < t_off - 1.0)
+    model_kg = pay.array("mass_kg")[carrying]
     return {"before_n": mean(t_on - 1.5, t_on - 0.2), "carrying_n": mean(t_on + 1.5, t_off - 1.0),
             "after_n": mean(t_off + 1.5, t_off + 3.0),
-            "payload_model_kg": float(np.nanmax(pay.array("mass_kg"))),
+            # the payload mass the controller flew with while carrying (known, or the adopted estimate)
+            "payload_model_kg": float(np.median(model_kg)) if model_kg.size else None,
             "payload_estimate_kg": float(est[np.isfinite(est)][-1]) if np.isfinite(est).any() else None}
 
 
@@ -69,7 +75,7 @@ def run_experiment(key: str, mission: str, world: str, start_enu_m, workdir: Pat
               "collisions": world_status.get("collisions"), "min_clearance_m": world_status.get("min_clearance_m"),
               "objects": world_status.get("objects"), "wall_s": time.monotonic() - t0,
               "log": str(logs[-1]) if logs else None, "gs_output": proc.stdout[-2000:] + proc.stderr[-1000:]}
-    if key == "grasp" and logs:
+    if key.startswith("grasp") and logs:
         result["thrusts"] = thrust_levels(logs[-1])
     if plots and logs:
         from groundstation.commands.logplot import plot_all
@@ -79,12 +85,44 @@ def run_experiment(key: str, mission: str, world: str, start_enu_m, workdir: Pat
     return result
 
 
+def run_builtin_sequence(workdir: Path, plots: bool) -> dict:
+    """The onboard service's built-in flight: take off, morph L->S->L, 8-figure at 1.5 m/s, land."""
+    from onboard.service.flightlog import read_flight_log
+    from sim.hil import HilRig, RigConfig
+
+    t0 = time.monotonic()
+    with HilRig(RigConfig(workdir=workdir / "builtin", zenoh=False, autostart="builtin", exit_when_done=True,
+                          duration_s=150)) as rig:
+        rc = rig.service.wait(180)
+        sim = rig.sim_status()
+        logs = rig.flight_logs()
+    flog = read_flight_log(logs[-1])
+    flying = np.array([m.get("phase") == "flying" for m in flog["/commands"].messages])
+    err = np.linalg.norm(flog["/state"].array("pos_enu_m") - flog["/reference"].array("pos_enu_m"), axis=1)
+    err = err[flying[: len(err)]]
+    result = {"experiment": "builtin", "exit_code": rc, "ok": rc == 0 and not sim.get("crashed"),
+              "crashed": sim.get("crashed"), "wall_s": time.monotonic() - t0, "log": str(logs[-1]),
+              "tracking_error_mean_m": float(err.mean()), "tracking_error_max_m": float(err.max()),
+              "gs_output": ""}
+    if plots:
+        from groundstation.commands.logplot import plot_all
+
+        result["plots"] = [str(p) for p in plot_all(flog, workdir / "builtin" / "plots")]
+    return result
+
+
 def run_hil_demo(args) -> int:
     from sim.bench.common import results_dir
 
     workdir = results_dir("demo")
     print("== HIL demo: sim vehicle + onboard service + ground station on 127.0.0.1", flush=True)
     results = []
+    print("-- the built-in flight: take off, morph L->S->L, 8-figure at 1.5 m/s, land", flush=True)
+    res = run_builtin_sequence(workdir, not args.no_plots)
+    results.append(res)
+    print(f"   {'OK ' if res['ok'] else 'FAILED'} in {res['wall_s']:.0f} s, tracking error mean "
+          f"{res['tracking_error_mean_m'] * 100:.1f} cm, max {res['tracking_error_max_m'] * 100:.1f} cm; "
+          f"log {res['log']}", flush=True)
     for key, title, mission, world, start in EXPERIMENTS:
         print(f"-- {title}: ringrotor-gs mission run rr1 {mission}", flush=True)
         res = run_experiment(key, mission, world, start, workdir, not args.no_plots)
@@ -96,6 +134,10 @@ def run_hil_demo(args) -> int:
             th = res["thrusts"]
             line += (f", total thrust {th['before_n']:.2f} N before the grasp, {th['carrying_n']:.2f} N carrying "
                      f"the box, {th['after_n']:.2f} N after the release")
+            if key == "grasp_unknown" and th.get("payload_model_kg") is not None:
+                err = th["payload_model_kg"] - BOX_TRUE_MASS_KG
+                line += (f"; payload estimate {th['payload_model_kg']:.3f} kg (true {BOX_TRUE_MASS_KG:.3f}, "
+                         f"error {err * 1000:+.0f} g, {err / BOX_TRUE_MASS_KG:+.1%})")
         if res.get("collisions"):
             line += f", {res['collisions']} collision steps"
         print(line, flush=True)
