@@ -7,7 +7,6 @@ other sections are ignored, so the vehicle's own config file works too.
 from __future__ import annotations
 
 import argparse
-import math
 import signal
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,23 +15,13 @@ import msgspec
 
 from onboard.comms.config import ZenohConfig, zenoh_config_from_table
 from onboard.comms.station import GroundStation
+from onboard.clitools import finite_float
 from onboard.errors import ConfigError
 from onboard.interface import keys
 from onboard.interface.limits import Geofence, VehicleLimits
 from onboard.interface.missionfile import load_limits, read_toml
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
-
-
-def finite_float(text: str) -> float:
-    """argparse type: a finite number (no nan, no inf)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
-    return value
 
 
 def positive_float(text: str) -> float:

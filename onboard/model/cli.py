@@ -3,32 +3,22 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 
 import numpy as np
 
+from onboard.clitools import finite_float
 from onboard.errors import ModelError
 
 
-def _finite_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
-    return value
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--size", type=_finite_float, default=None,
+    p.add_argument("--size", type=finite_float, default=None,
                    help="ring size L in m (side of the square footprint), 0.284..0.414; default 0.414")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--config", default=None, help="vehicle TOML (default: the packaged vehicle.toml)")
-    p.add_argument("--payload-mass", type=_finite_float, default=None, metavar="KG")
-    p.add_argument("--payload-inertia", type=_finite_float, nargs="+", default=None, metavar="KG_M2",
+    p.add_argument("--payload-mass", type=finite_float, default=None, metavar="KG")
+    p.add_argument("--payload-inertia", type=finite_float, nargs="+", default=None, metavar="KG_M2",
                    help="3 values (diagonal) or 9 values (row-major), about the payload's COG")
-    p.add_argument("--payload-offset", type=_finite_float, nargs=3, default=None, metavar="M",
+    p.add_argument("--payload-offset", type=finite_float, nargs=3, default=None, metavar="M",
                    help="payload COG in body FLU from the geometric centre")
     p.add_argument("--fit", action="store_true", help="re-run the Table I calibration fit and report it")
     p.add_argument("--write", action="store_true", help="with --fit: write the fitted values to the TOML")

@@ -19,19 +19,17 @@ from pathlib import Path
 
 import pytest
 
+from sim.hil import free_port as _free_port, toml_dump
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return _free_port(socket.SOCK_DGRAM)
 
 
 def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return _free_port(socket.SOCK_STREAM)
 
 
 def wait_until(predicate, timeout_s: float, what: str = "condition", period_s: float = 0.02):
@@ -46,33 +44,7 @@ def wait_until(predicate, timeout_s: float, what: str = "condition", period_s: f
     pytest.fail(f"timed out after {timeout_s:.1f} s waiting for {what} (last: {last!r})")
 
 
-def to_toml(data: dict, prefix: str = "") -> str:
-    """Minimal TOML writer for test configs: scalars, lists, tables and arrays of tables."""
-    def value(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(v)
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        raise TypeError(f"cannot write {v!r} as TOML")
-
-    lines, tables = [], []
-    for k, v in data.items():
-        if isinstance(v, dict):
-            tables.append((k, v))
-        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
-            tables.extend((k, x, True) for x in v)
-        else:
-            lines.append(f"{k} = {value(v)}")
-    out = "\n".join(lines) + "\n"
-    for entry in tables:
-        name = f"{prefix}{entry[0]}"
-        header = f"[[{name}]]" if len(entry) == 3 else f"[{name}]"
-        out += f"\n{header}\n" + to_toml(entry[1], name + ".")
-    return out
+to_toml = toml_dump  # test configs use the rig's TOML writer
 
 
 class ManagedProcess:

@@ -13,6 +13,8 @@ import pytest
 
 from sim.hil import REPO_ROOT, HilRig, RigConfig, toml_dump
 
+from .conftest import wait_until as _wait
+
 pytestmark = pytest.mark.hil
 
 
@@ -20,17 +22,6 @@ def _mission(tmp_path, name: str, steps: list[dict]) -> str:
     path = tmp_path / f"{name}.toml"
     path.write_text(toml_dump({"schema_version": 1, "mission_id": name, "steps": steps}))
     return str(path)
-
-
-def _wait(predicate, timeout_s: float, what: str, period_s: float = 0.05):
-    deadline = time.monotonic() + timeout_s
-    last = None
-    while time.monotonic() < deadline:
-        last = predicate()
-        if last:
-            return last
-        time.sleep(period_s)
-    pytest.fail(f"timed out after {timeout_s:.0f} s waiting for {what} (last: {last!r})")
 
 
 def _flying(st: dict) -> bool:
