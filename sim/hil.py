@@ -178,8 +178,12 @@ class HilRig:
             "servo": {"url": status.get("servo_pty") or "/dev/null", "enabled": c.servo_board != "none"},
             "control": {"controller": c.controller},
             "log": {"dir": str(self.log_dir)},
-            **c.service,
         }
+        for key, value in c.service.items():   # merge tables one level deep
+            if isinstance(value, dict) and isinstance(service_cfg.get(key), dict):
+                service_cfg[key] = {**service_cfg[key], **value}
+            else:
+                service_cfg[key] = value
         if c.zenoh:
             port = free_port(socket.SOCK_STREAM)
             self.zenoh_endpoint = f"tcp/127.0.0.1:{port}"

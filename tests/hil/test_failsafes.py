@@ -170,3 +170,22 @@ def test_that_a_motor_losing_30_percent_is_reported_and_the_flight_goes_on(tmp_p
     t_fault = reports[0]["t_s"]
     window = (t > t_fault - 2) & (t < t_fault + 4)
     assert np.max(np.linalg.norm(st[window] - ref[window], axis=1)) < 0.2
+
+
+def test_that_the_service_flies_signed_and_never_logs_the_signing_key(tmp_path):
+    import secrets
+
+    key = secrets.token_hex(32)
+    key_file = tmp_path / "mavlink.key"
+    key_file.write_text(key + "\n")
+    key_file.chmod(0o600)
+    mission = _mission(tmp_path, "hop", [{"type": "takeoff", "altitude_m": 0.6}, {"type": "land"}])
+    cfg = RigConfig(workdir=tmp_path / "rig", zenoh=False, servo_board="shared-lib", mission=mission,
+                    exit_when_done=True, duration_s=60, sim={"signing": {"enabled": True, "key_hex": key}},
+                    service={"mavlink": {"signing_key_file": str(key_file)}})
+    with HilRig(cfg) as rig:
+        assert rig.service.wait(60) == 0, rig.service.output()   # flew signed: every command got through
+        st = rig.sim_status()
+        out = rig.service.output(10**7) + rig.sim.output(10**7)
+    assert st["counters"]["signing_unsigned_rejected"] == 0 and not st["crashed"]
+    assert key not in out and key.upper() not in out
