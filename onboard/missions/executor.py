@@ -62,6 +62,7 @@ class VehicleSnapshot:
     thrusts_n: np.ndarray = field(default_factory=lambda: np.zeros(4))  # commanded
     battery_remaining_frac: float = float("nan")
     mass_kg_model: float = float("nan")  # what the controller currently assumes
+    ready_to_fly: bool = True         # False while arming / switching to offboard: segment clocks wait
 
 
 @dataclass(frozen=True)
@@ -365,8 +366,8 @@ class MissionExecutor:
         if self._pending is not None:
             self._start_mission(self._pending, snap)
         seg = self._seg
-        if seg.t0_s is None:
-            seg.t0_s = snap.t_s
+        if seg.t0_s is None or not snap.ready_to_fly:
+            seg.t0_s = snap.t_s   # the reference waits until the vehicle can follow it (armed, offboard)
         t_rel = snap.t_s - seg.t0_s
         if seg.grounded and self._state is not MissionState.RUNNING:
             self._anchor.pos_enu_m = np.asarray(snap.pos_enu_m, float).copy()
@@ -469,8 +470,8 @@ class MissionExecutor:
     # ================================================================== reference
     def _window(self, snap: VehicleSnapshot) -> ReferenceWindow:
         seg = self._seg
-        if seg.t0_s is None:
-            seg.t0_s = snap.t_s
+        if seg.t0_s is None or not snap.ready_to_fly:
+            seg.t0_s = snap.t_s   # the reference waits until the vehicle can follow it (armed, offboard)
         t_rel = snap.t_s - seg.t0_s
         b = self._builder
         b.trajectory, b.size_profile = seg.trajectory, seg.size

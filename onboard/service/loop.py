@@ -200,6 +200,7 @@ class ControlLoop:
             thrusts_n=self.last_output.thrusts_n if self.last_output is not None else np.zeros(4),
             battery_remaining_frac=self.autopilot.battery_remaining_frac(),
             mass_kg_model=mass,
+            ready_to_fly=self.phase is FlightPhase.FLYING,
         )
 
     def _step(self, now: float) -> None:
