@@ -87,27 +87,48 @@ class FlightLogWriter:
     """``with FlightLogWriter(path) as flog: flog.log("/state", t_s, {...})``."""
 
     def __init__(self, path: str | Path, *, queue_size: int = 4096, flush_interval_s: float = 0.5,
-                 extra_channels: dict[str, dict[str, Any]] | None = None):
-        from mcap.writer import CompressionType, Writer
-
+                 extra_channels: dict[str, dict[str, Any]] | None = None, max_file_s: float | None = 1800.0):
+        """``max_file_s``: start a new file (``<name>-part2.mcap``, …) after this long. MCAP keeps
+        its chunk index in memory until the file is finished (~20 MB an hour at our rates), so a
+        long-running service rotates instead of growing."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.paths: list[Path] = [self.path]
         self.flush_interval_s = flush_interval_s
+        self.max_file_s = max_file_s
         self.dropped = 0
         self.written = 0
         self._encoder = msgspec.json.Encoder(enc_hook=_enc_hook)
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
-        self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library="ringrotor")
+        self._channel_props = {**CHANNELS, **(extra_channels or {})}
         self._channels: dict[str, int] = {}
-        for topic, props in {**CHANNELS, **(extra_channels or {})}.items():
-            sid = self._writer.register_schema(topic.strip("/"), "jsonschema", json_schema(topic, props))
-            self._channels[topic] = self._writer.register_channel(topic, "json", sid)
-        self._writer.flush()
+        self._open_file(self.path)
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="flightlog", daemon=True)
         self._thread.start()
+
+    def _open_file(self, path: Path) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self._file = open(path, "wb")
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="ringrotor")
+        for topic, props in self._channel_props.items():
+            sid = self._writer.register_schema(topic.strip("/"), "jsonschema", json_schema(topic, props))
+            cid = self._writer.register_channel(topic, "json", sid)
+            if self._channels.setdefault(topic, cid) != cid:   # ids are the same in every part
+                raise RuntimeError("flight log: channel ids changed across parts")
+        self._writer.flush()
+        self._file_started = time.monotonic()
+
+    def _rotate(self) -> None:
+        self._writer.finish()
+        self._file.close()
+        part = len(self.paths) + 1
+        self.path = self.paths[0].with_name(f"{self.paths[0].stem}-part{part}{self.paths[0].suffix}")
+        self.paths.append(self.path)
+        self._open_file(self.path)
+        log.info("flight log continues in %s", self.path)
 
     def log(self, topic: str, t_s: float, fields: dict[str, Any]) -> bool:
         """Queue one message (never blocks). False when dropped (queue full or closed)."""
@@ -143,6 +164,9 @@ class FlightLogWriter:
             if now - last_flush >= self.flush_interval_s:
                 self._writer.flush()  # closes the chunk: readable after a kill -9
                 last_flush = now
+                if self.max_file_s is not None and now - self._file_started >= self.max_file_s:
+                    self._rotate()
+                    seq.clear()
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Write what is queued, the summary and the footer."""

@@ -113,3 +113,24 @@ def test_that_log_plot_writes_the_figures(tmp_path, capsys):
     for p in out.glob("*.png"):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
     assert gs_main(["log", "plot", str(tmp_path / "none.mcap")]) == 2
+
+
+def test_that_a_long_flight_log_rotates_into_readable_parts_with_every_message(tmp_path):
+    """MCAP keeps its index in memory until a file is finished: long runs rotate files."""
+    import time as _time
+
+    from onboard.service.flightlog import FlightLogWriter, read_flight_log
+
+    w = FlightLogWriter(tmp_path / "flight.mcap", flush_interval_s=0.05, max_file_s=0.2)
+    n = 0
+    t_end = _time.monotonic() + 1.0
+    while _time.monotonic() < t_end:
+        w.log("/thrusts", float(n), {"thrusts_n": [1.0, 2.0, 3.0, float(n)]})
+        n += 1
+        _time.sleep(0.002)
+    w.close()
+    assert len(w.paths) >= 3 and all(p.exists() for p in w.paths)
+    logs = [read_flight_log(p) for p in w.paths]
+    assert not any(lg.truncated for lg in logs)
+    values = [v for lg in logs for v in lg["/thrusts"].array("thrusts_n")[:, 3]]
+    assert values == [float(i) for i in range(n)]
