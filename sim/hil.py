@@ -66,6 +66,10 @@ class Proc:
         self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO_ROOT,
                                      env={**os.environ, **(env or {})}, start_new_session=True)
 
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
     def alive(self) -> bool:
         return self.proc.poll() is None
 
@@ -75,9 +79,12 @@ class Proc:
 
         return psutil.Process(self.proc.pid)
 
-    def output(self, tail: int = 4000) -> str:
-        self._log.flush()
-        return self.log_path.read_text(errors="replace")[-tail:]
+    def output(self, tail: int | None = 4000) -> str:
+        """The process's output so far (the last ``tail`` characters; None: all of it)."""
+        if not self._log.closed:
+            self._log.flush()
+        text = self.log_path.read_text(errors="replace")
+        return text if tail is None else text[-tail:]
 
     def wait(self, timeout_s: float) -> int:
         try:
@@ -86,6 +93,7 @@ class Proc:
             raise LinkTimeout(f"{self.name} did not finish within {timeout_s:.0f} s") from None
 
     def stop(self, timeout_s: float = 8.0) -> int | None:
+        """SIGTERM the group, wait, then SIGKILL the group (stragglers). Returns the exit code."""
         try:
             if self.alive():
                 os.killpg(self.proc.pid, signal.SIGTERM)

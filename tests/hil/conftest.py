@@ -9,17 +9,14 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
 import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
 
-from sim.hil import free_port as _free_port, toml_dump
+from sim.hil import Proc, free_port as _free_port, toml_dump
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -47,45 +44,15 @@ def wait_until(predicate, timeout_s: float, what: str = "condition", period_s: f
 to_toml = toml_dump  # test configs use the rig's TOML writer
 
 
-class ManagedProcess:
-    """A child in its own session/process group; :meth:`stop` leaves nothing behind."""
+class ManagedProcess(Proc):
+    """A child in its own session/process group (the rig's :class:`sim.hil.Proc`); :meth:`stop`
+    leaves nothing behind."""
 
     def __init__(self, argv: list[str], log_path: Path, env: dict | None = None):
-        self.argv = argv
-        self.log_path = log_path
-        self._log = open(log_path, "wb")
-        self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO_ROOT,
-                                     env={**os.environ, **(env or {})}, start_new_session=True)
+        super().__init__(log_path.stem, argv, log_path, env)
 
-    @property
-    def pid(self) -> int:
-        return self.proc.pid
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def output(self) -> str:
-        if not self._log.closed:
-            self._log.flush()
-        return self.log_path.read_text(errors="replace")
-
-    def stop(self, timeout_s: float = 5.0) -> int | None:
-        """SIGTERM the group, wait, then SIGKILL the group. Returns the exit code."""
-        try:
-            if self.alive():
-                os.killpg(self.proc.pid, signal.SIGTERM)
-                try:
-                    self.proc.wait(timeout_s)
-                except subprocess.TimeoutExpired:
-                    pass
-            try:
-                os.killpg(self.proc.pid, signal.SIGKILL)  # stragglers in the group, if any
-            except ProcessLookupError:
-                pass
-            self.proc.wait(timeout_s)
-        finally:
-            self._log.close()
-        return self.proc.returncode
+    def output(self, tail: int | None = None) -> str:
+        return super().output(tail)
 
 
 @pytest.fixture
