@@ -23,7 +23,6 @@ loop or the real-time sim vehicle alike).
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +31,7 @@ import numpy as np
 
 from onboard.errors import ConfigError
 from onboard.interface.catalogue import PayloadObject, default_catalogue, shape_inertia
+from onboard.interface.missionfile import read_toml
 from onboard.model import GRAVITY_M_S2, Payload, VehicleModel
 from sim.plant import Plant, PlantConfig
 
@@ -120,10 +120,7 @@ def load_world(path: Path | str) -> WorldConfig:
     p = Path(path)
     if not p.suffix and not p.exists():
         p = WORLDS_DIR / f"{p}.toml"
-    try:
-        doc = tomllib.loads(p.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{p}: {exc}") from None
+    doc = read_toml(p)  # ConfigError naming the file when unreadable or not TOML
     if doc.get("schema_version") != SCHEMA_VERSION:
         raise ConfigError(f"{p}: schema_version must be {SCHEMA_VERSION}")
     try:

@@ -1,13 +1,13 @@
 """Typed, validated vehicle-model configuration (onboard/model/vehicle.toml)."""
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
 import msgspec
 
 from onboard.errors import ConfigError
+from onboard.interface.missionfile import read_toml
 
 SCHEMA_VERSION = 1
 DEFAULT_PATH = Path(__file__).with_name("vehicle.toml")
@@ -83,12 +83,7 @@ class VehicleConfig(_S):
 def load_vehicle_config(path: str | Path | None = None) -> VehicleConfig:
     """Load and validate a vehicle TOML file; errors name the file and the field."""
     path = Path(path) if path is not None else DEFAULT_PATH
-    try:
-        raw = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"cannot read vehicle config {path}: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    raw = read_toml(path)  # ConfigError naming the file when unreadable or not TOML
     return vehicle_config_from_dict(raw, source=str(path))
 
 

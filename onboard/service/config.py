@@ -5,13 +5,13 @@ errors that name the file and the field.
 """
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import msgspec
 
 from onboard.errors import ConfigError
+from onboard.interface.missionfile import read_toml
 
 SCHEMA_VERSION = 1
 PosFloat = Annotated[float, msgspec.Meta(gt=0)]
@@ -88,12 +88,7 @@ class ServiceConfig(_S):
 
 def load_service_config(path: str | Path) -> ServiceConfig:
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"cannot read config {path}: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    raw = read_toml(path)  # ConfigError naming the file when unreadable or not TOML
     return service_config_from_dict(raw, str(path))
 
 

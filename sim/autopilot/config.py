@@ -7,7 +7,6 @@ See config/sim_vehicle.toml for an annotated example and docs/sim.md.
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -15,6 +14,7 @@ import msgspec
 
 from onboard.errors import ConfigError
 from sim.battery import BatteryConfig
+from onboard.interface.missionfile import read_toml
 
 SCHEMA_VERSION = 1
 
@@ -243,24 +243,14 @@ def load_config(path: str | Path | None) -> SimVehicleConfig:
     if path is None:
         return config_from_dict({"schema_version": SCHEMA_VERSION}, "<defaults>")
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"cannot read sim vehicle config {path}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    raw = read_toml(path)  # ConfigError naming the file when unreadable or not TOML
     return config_from_dict(raw, str(path))
 
 
 def load_faults(path: str | Path) -> list[FaultCfg]:
     """A ``--faults FILE.toml`` with ``[[faults]]`` tables (same schema as the config section)."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"cannot read faults file {path}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    raw = read_toml(path)  # ConfigError naming the file when unreadable or not TOML
     try:
         return msgspec.convert(raw.get("faults", []), list[FaultCfg])
     except msgspec.ValidationError as exc:

@@ -19,7 +19,6 @@ import random
 import termios
 import threading
 import time
-import tomllib
 import tty
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -29,6 +28,7 @@ import msgspec
 
 from onboard.errors import ConfigError
 from onboard.servo import protocol
+from onboard.interface.missionfile import read_toml
 
 log = logging.getLogger(__name__)
 
@@ -72,12 +72,7 @@ def serial_faults_from_mapping(table: Mapping, source: str = "faults.serial") ->
 def load_serial_faults(path: str | os.PathLike) -> SerialFaultConfig:
     """The ``[faults.serial]`` table of a TOML file (defaults: no faults)."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"cannot read {path}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    raw = read_toml(path)  # ConfigError naming the file when unreadable or not TOML
     faults = raw.get("faults", {})
     if not isinstance(faults, dict):
         raise ConfigError(f"{path}: faults must be a table holding [faults.serial]")

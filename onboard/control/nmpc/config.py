@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -23,6 +22,7 @@ from typing import Literal
 import msgspec
 
 from onboard.errors import ConfigError
+from onboard.interface.missionfile import read_toml
 
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
@@ -106,12 +106,7 @@ class NmpcConfig:
     def from_toml(cls, path: str | Path, section: str = "nmpc") -> "NmpcConfig":
         """Load the ``[section]`` table of a TOML file (missing keys take the defaults)."""
         path = Path(path)
-        try:
-            raw = tomllib.loads(path.read_text())
-        except OSError as exc:
-            raise ConfigError(f"cannot read {path}: {exc.strerror}") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+        raw = read_toml(path)  # ConfigError naming the file when unreadable or not TOML
         table = raw.get(section, {})
         if not isinstance(table, dict):
             raise ConfigError(f"{path}: [{section}] must be a table")
