@@ -1,0 +1,427 @@
+"""A Qualisys Track Manager real-time (QTM RT) server for the simulated vehicle's pose.
+
+It speaks the part of the QTM RT protocol (TCP, little endian, protocol versions 1.8-1.25) that
+``qtm-rt`` and the Qualisys C++ SDK use for rigid bodies:
+
+- framing: every packet is ``<u32 size incl. header><u32 type>`` + payload; types 0 error,
+  1 command, 2 XML, 3 data, 4 no more data, 6 event. Command/error/XML payloads are
+  NUL-terminated ASCII.
+- on connect the server sends the command string ``QTM RT Interface connected``.
+- commands (case-insensitive): ``Version n.m`` → ``Version set to n.m``; ``QTMVersion``;
+  ``ByteOrder``; ``GetState`` (an event packet); ``GetParameters General|6D|All ...`` (XML with
+  the capture frequency and the rigid bodies' names); ``GetCurrentFrame <components>`` (one data
+  packet); ``StreamFrames AllFrames|Frequency:n|FrequencyDivisor:n <components>`` (data packets
+  over the same TCP connection at that rate, no reply: the first frame is the answer) and
+  ``StreamFrames Stop``; ``TakeControl``/``ReleaseControl``. Anything else → an error packet.
+- data packets: ``<i64 timestamp_us><u32 frame_number><u32 component_count>``, then per
+  component ``<u32 size incl. these 8 bytes><u32 type>`` and its body. 6D (type 5):
+  ``<u32 body_count><u16 2D drop rate><u16 2D out-of-sync rate>`` then per body position (3 x f32,
+  mm) and rotation (9 x f32, the matrix column by column); 6D residual (11) adds an f32 residual;
+  6D Euler (6) has 3 x f32 angles in degrees (QTM's default "Qualisys standard" definition)
+  instead of the matrix; 6D Euler residual (12). A body that is not tracked is all NaN.
+
+Single-threaded and non-blocking: the sim loop calls :meth:`QtmRtServer.step` every physics step.
+A client whose socket buffer is full loses frames (counted), as a slow TCP reader of QTM does.
+"""
+from __future__ import annotations
+
+import collections
+import enum
+import logging
+import math
+import socket
+import struct
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from onboard.frames import MocapAlignment, qtm_euler_deg_from_quat, qtm_floats_from_rotmat, quat_multiply, \
+    rotmat_from_quat
+from sim.mocap.config import MocapServerCfg
+
+log = logging.getLogger(__name__)
+
+HEADER = struct.Struct("<II")
+DATA_HEADER = struct.Struct("<qII")
+COMPONENT_HEADER = struct.Struct("<II")
+SIXDOF_HEADER = struct.Struct("<IHH")
+PROTOCOL_VERSIONS = (1, 8), (1, 25)     # oldest, newest supported
+MAX_PENDING_BYTES = 256 * 1024            # per client; beyond: frames are dropped
+MAX_COMMAND_BYTES = 64 * 1024
+
+
+class PacketType(enum.IntEnum):
+    ERROR = 0
+    COMMAND = 1
+    XML = 2
+    DATA = 3
+    NO_MORE_DATA = 4
+    EVENT = 6
+
+
+class Component(enum.IntEnum):
+    SIXDOF = 5
+    SIXDOF_EULER = 6
+    SIXDOF_RES = 11
+    SIXDOF_EULER_RES = 12
+
+
+COMPONENT_NAMES = {"6d": Component.SIXDOF, "6deuler": Component.SIXDOF_EULER, "6dres": Component.SIXDOF_RES,
+                   "6deulerres": Component.SIXDOF_EULER_RES}
+EVENT_CONNECTED = 1
+
+
+def packet(kind: PacketType, payload: bytes) -> bytes:
+    return HEADER.pack(HEADER.size + len(payload), int(kind)) + payload
+
+
+def text_packet(kind: PacketType, text: str) -> bytes:
+    return packet(kind, text.encode("ascii", "replace") + b"\0")
+
+
+@dataclass(frozen=True)
+class MocapFrame:
+    """One capture: the rigid body's lab-frame pose (None: not tracked)."""
+
+    frame_number: int
+    timestamp_us: int
+    pos_lab_mm: np.ndarray | None
+    q_lab_body: np.ndarray | None
+    residual_mm: float = 0.3
+
+
+def encode_frame(frame: MocapFrame, components: tuple[Component, ...]) -> bytes:
+    """A QTM RT data packet with one rigid body in each requested 6D component."""
+    parts = []
+    tracked = frame.pos_lab_mm is not None
+    for comp in components:
+        pos = frame.pos_lab_mm.tolist() if tracked else [math.nan] * 3
+        if comp in (Component.SIXDOF, Component.SIXDOF_RES):
+            rot = qtm_floats_from_rotmat(rotmat_from_quat(frame.q_lab_body)) if tracked else [math.nan] * 9
+        else:
+            rot = qtm_euler_deg_from_quat(frame.q_lab_body).tolist() if tracked else [math.nan] * 3
+        body = struct.pack(f"<{3 + len(rot)}f", *pos, *rot)
+        if comp in (Component.SIXDOF_RES, Component.SIXDOF_EULER_RES):
+            body += struct.pack("<f", frame.residual_mm if tracked else math.nan)
+        data = SIXDOF_HEADER.pack(1, 0, 0) + body
+        parts.append(COMPONENT_HEADER.pack(COMPONENT_HEADER.size + len(data), int(comp)) + data)
+    return packet(PacketType.DATA, DATA_HEADER.pack(frame.timestamp_us, frame.frame_number, len(parts))
+                  + b"".join(parts))
+
+
+@dataclass
+class ServerStats:
+    clients_accepted: int = 0
+    clients_rejected: int = 0
+    commands: int = 0
+    command_errors: int = 0
+    frames_captured: int = 0
+    frames_sent: int = 0
+    frames_dropped: int = 0          # a client's socket buffer was full
+    frames_untracked: int = 0        # captured while the body was hidden (dropout fault)
+
+
+@dataclass
+class _Client:
+    sock: socket.socket
+    addr: tuple
+    rx: bytes = b""
+    tx: bytearray = field(default_factory=bytearray)
+    version: tuple[int, int] = PROTOCOL_VERSIONS[1]
+    stream: tuple[Component, ...] = ()
+    every_n: int = 1                  # stream every n-th capture frame
+    closed: bool = False
+
+
+class QtmRtServer:
+    """Use as a context manager; :attr:`port` is the bound TCP port."""
+
+    def __init__(self, cfg: MocapServerCfg, seed: int = 1):
+        self.cfg = cfg
+        self.stats = ServerStats()
+        self.alignment = MocapAlignment(cfg.lab_to_enu_wxyz, cfg.lab_origin_enu_m, cfg.flu_to_body_wxyz)
+        self._rng = np.random.default_rng(seed + 4243)
+        self._clients: list[_Client] = []
+        self._pending: collections.deque[tuple[float, MocapFrame]] = collections.deque()
+        self._frame_number = 0
+        self._next_capture_s = 0.0
+        self._latest: MocapFrame | None = None
+        self._frozen: MocapFrame | None = None
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.listener.bind((cfg.bind_host, cfg.port))
+        except OSError:
+            self.listener.close()
+            raise
+        self.listener.listen(cfg.max_clients)
+        self.listener.setblocking(False)
+        self.port = self.listener.getsockname()[1]
+
+    def __enter__(self) -> "QtmRtServer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def clients(self) -> int:
+        return len(self._clients)
+
+    # --------------------------------------------------------------- capture
+    def step(self, now_s: float, pos_enu_m: np.ndarray, quat_enu_flu: np.ndarray, tracked: bool = True,
+             frozen: bool = False) -> None:
+        """One sim step: capture a frame when one is due, send the frames whose latency has passed,
+        serve the clients' commands. ``tracked=False``: the body is hidden (NaN frames);
+        ``frozen=True``: the cameras keep sending the last pose (a stuck pipeline)."""
+        if now_s + 1e-9 >= self._next_capture_s:
+            self._next_capture_s = max(self._next_capture_s + 1.0 / self.cfg.rate_hz, now_s)
+            self._capture(now_s, pos_enu_m, quat_enu_flu, tracked, frozen)
+        self._accept()
+        for c in list(self._clients):
+            self._read(c, now_s)
+        while self._pending and self._pending[0][0] <= now_s:
+            _, frame = self._pending.popleft()
+            self._latest = frame
+            for c in self._clients:
+                if c.stream and frame.frame_number % c.every_n == 0:
+                    self._queue_frame(c, frame, c.stream)
+        for c in list(self._clients):
+            self._flush(c)
+
+    def _capture(self, now_s: float, pos_enu_m, quat_enu_flu, tracked: bool, frozen: bool) -> None:
+        self._frame_number += 1
+        self.stats.frames_captured += 1
+        t_us = int(round(now_s * 1e6))
+        if frozen and self._frozen is not None:
+            f = self._frozen
+            frame = MocapFrame(self._frame_number, t_us, f.pos_lab_mm, f.q_lab_body, f.residual_mm)
+        elif not tracked:
+            self.stats.frames_untracked += 1
+            frame = MocapFrame(self._frame_number, t_us, None, None)
+        else:
+            c = self.cfg
+            pos_lab, q_lab = self.alignment.enu_to_lab(pos_enu_m, quat_enu_flu)
+            n = self._rng.standard_normal(6)
+            half = 0.5 * c.att_noise_rad * n[3:6]
+            q_lab = quat_multiply(q_lab, np.array([1.0, *half]))
+            q_lab /= np.linalg.norm(q_lab)
+            frame = MocapFrame(self._frame_number, t_us, (pos_lab + c.pos_noise_m * n[0:3]) * 1000.0, q_lab)
+        if not frozen:
+            self._frozen = frame if frame.pos_lab_mm is not None else self._frozen
+        self._pending.append((now_s + self.cfg.latency_s, frame))
+
+    # ------------------------------------------------------------ connections
+    def _accept(self) -> None:
+        while True:
+            try:
+                sock, addr = self.listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                log.debug("accept failed: %s", exc)
+                return
+            if len(self._clients) >= self.cfg.max_clients:
+                self.stats.clients_rejected += 1
+                sock.close()
+                continue
+            sock.setblocking(False)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            client = _Client(sock, addr)
+            self._clients.append(client)
+            self.stats.clients_accepted += 1
+            log.info("mocap: QTM RT client %s:%d connected", *addr[:2])
+            client.tx += text_packet(PacketType.COMMAND, "QTM RT Interface connected")
+
+    def _drop(self, c: _Client, why: str) -> None:
+        if not c.closed:
+            c.closed = True
+            log.info("mocap: client %s:%d %s", c.addr[0], c.addr[1], why)
+            c.sock.close()
+            self._clients.remove(c)
+
+    def _read(self, c: _Client, now_s: float) -> None:
+        while True:
+            try:
+                data = c.sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:
+                self._drop(c, f"lost: {exc}")
+                return
+            if not data:
+                self._drop(c, "disconnected")
+                return
+            c.rx += data
+            if len(c.rx) > MAX_COMMAND_BYTES:
+                self._drop(c, "sent an oversized command")
+                return
+        while len(c.rx) >= HEADER.size:
+            size, kind = HEADER.unpack_from(c.rx)
+            if size < HEADER.size or size > MAX_COMMAND_BYTES:
+                self._drop(c, f"sent a bad packet size {size}")
+                return
+            if len(c.rx) < size:
+                break
+            payload, c.rx = c.rx[HEADER.size:size], c.rx[size:]
+            self.stats.commands += 1
+            if kind != PacketType.COMMAND:
+                self._error(c, "Setting parameters is not supported" if kind == PacketType.XML else "Parse error")
+                continue
+            self._command(c, payload.rstrip(b"\0").decode("ascii", "replace").strip(), now_s)
+
+    def _error(self, c: _Client, text: str) -> None:
+        self.stats.command_errors += 1
+        c.tx += text_packet(PacketType.ERROR, text)
+
+    def _reply(self, c: _Client, text: str) -> None:
+        c.tx += text_packet(PacketType.COMMAND, text)
+
+    # -------------------------------------------------------------- commands
+    def _command(self, c: _Client, text: str, now_s: float) -> None:
+        words = text.split()
+        if not words:
+            self._error(c, "Parse error")
+            return
+        cmd, args = words[0].lower(), [w.lower() for w in words[1:]]
+        if cmd == "version":
+            self._version(c, args)
+        elif cmd == "qtmversion":
+            self._reply(c, "QTM Version is 2.25 (ringrotor-sim)")
+        elif cmd == "byteorder":
+            self._reply(c, "Byte order is little endian")
+        elif cmd == "getstate":
+            c.tx += packet(PacketType.EVENT, bytes([EVENT_CONNECTED]))
+        elif cmd == "getparameters":
+            self._parameters(c, args)
+        elif cmd == "getcurrentframe":
+            comps = self._components(c, args)
+            if comps is None:
+                return
+            if self._latest is None:
+                c.tx += packet(PacketType.NO_MORE_DATA, b"")
+            else:
+                self._queue_frame(c, self._latest, comps)
+        elif cmd == "streamframes":
+            self._stream(c, args)
+        elif cmd == "takecontrol":
+            self._reply(c, "You are now master")
+        elif cmd == "releasecontrol":
+            self._reply(c, "You are now a regular client")
+        elif cmd in ("new", "start", "stop", "close", "load", "save", "loadproject", "trig", "event",
+                     "calibrate", "setqtmevent"):
+            self._error(c, "Not supported by the simulated QTM")
+        else:
+            self._error(c, "Parse error")
+
+    def _version(self, c: _Client, args: list[str]) -> None:
+        try:
+            major, minor = (int(x) for x in args[0].split("."))
+        except (IndexError, ValueError):
+            self._error(c, "Parse error")
+            return
+        if not PROTOCOL_VERSIONS[0] <= (major, minor) <= PROTOCOL_VERSIONS[1]:
+            self._error(c, "Version NOT supported")
+            return
+        c.version = (major, minor)
+        self._reply(c, f"Version set to {major}.{minor}")
+
+    def _parameters(self, c: _Client, args: list[str]) -> None:
+        known = {"all", "general", "3d", "6d", "analog", "force", "gazevector", "eyetracker", "image", "skeleton",
+                 "skeleton:global", "calibration"}
+        if not args or any(a not in known for a in args):
+            self._error(c, "Parse error")
+            return
+        want = set(args)
+        ver = f"{c.version[0]}.{c.version[1]}"
+        xml = [f"<QTM_Parameters_Ver_{ver}>"]
+        if want & {"all", "general"}:
+            xml.append(f"<General><Frequency>{int(round(self.cfg.rate_hz))}</Frequency>"
+                       "<Capture_Time>3600.000000</Capture_Time><Start_On_External_Trigger>false"
+                       "</Start_On_External_Trigger></General>")
+        if want & {"all", "6d"}:
+            name = _xml_escape(self.cfg.body_name)
+            legacy = "<Bodies>1</Bodies>" if c.version < (1, 21) else ""
+            xml.append(f"<The_6D>{legacy}<Body><Name>{name}</Name><Enabled>true</Enabled>"
+                       "<Color R=\"255\" G=\"0\" B=\"0\"/><MaximumResidual>10.000000</MaximumResidual>"
+                       "<MinimumMarkersInBody>3</MinimumMarkersInBody><Points></Points>"
+                       "<Data_origin X=\"0.000000\" Y=\"0.000000\" Z=\"0.000000\" Relative_body=\"0\">0</Data_origin>"
+                       "</Body><Euler><First>X</First><Second>Y</Second><Third>Z</Third>"
+                       "<Type>Local</Type></Euler></The_6D>")
+        xml.append(f"</QTM_Parameters_Ver_{ver}>")
+        c.tx += text_packet(PacketType.XML, "".join(xml))
+
+    def _components(self, c: _Client, names: list[str]) -> tuple[Component, ...] | None:
+        comps = []
+        for n in names:
+            if n not in COMPONENT_NAMES:
+                self._error(c, f"Unknown or unsupported component {n}")
+                return None
+            comps.append(COMPONENT_NAMES[n])
+        if not comps:
+            self._error(c, "No components")
+            return None
+        return tuple(comps)
+
+    def _stream(self, c: _Client, args: list[str]) -> None:
+        if args == ["stop"]:
+            c.stream = ()
+            return
+        if not args:
+            self._error(c, "Parse error")
+            return
+        rate, rest = args[0], args[1:]
+        if rest and rest[0].startswith("udp"):
+            self._error(c, "UDP streaming is not supported by the simulated QTM")
+            return
+        if rate == "allframes":
+            every = 1
+        elif rate.startswith("frequency:") or rate.startswith("frequencydivisor:"):
+            try:
+                n = float(rate.partition(":")[2])
+            except ValueError:
+                n = 0.0
+            if not (math.isfinite(n) and n > 0):
+                self._error(c, "Parse error")
+                return
+            every = max(1, int(round(self.cfg.rate_hz / n))) if rate.startswith("frequency:") else max(1, int(n))
+        else:
+            self._error(c, "Parse error")
+            return
+        comps = self._components(c, rest)
+        if comps is None:
+            return
+        c.stream, c.every_n = comps, every
+
+    # ------------------------------------------------------------------ send
+    def _queue_frame(self, c: _Client, frame: MocapFrame, comps: tuple[Component, ...]) -> None:
+        if len(c.tx) > MAX_PENDING_BYTES:
+            self.stats.frames_dropped += 1
+            return
+        c.tx += encode_frame(frame, comps)
+        self.stats.frames_sent += 1
+
+    def _flush(self, c: _Client) -> None:
+        if not c.tx:
+            return
+        try:
+            n = c.sock.send(c.tx)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            self._drop(c, f"lost: {exc}")
+            return
+        del c.tx[:n]
+
+    def status(self) -> dict:
+        return {"port": self.port, "clients": self.clients, "rate_hz": self.cfg.rate_hz,
+                "latency_s": self.cfg.latency_s, "body": self.cfg.body_name, **vars(self.stats)}
+
+    def close(self) -> None:
+        for c in list(self._clients):
+            self._drop(c, "closed by the server")
+        self.listener.close()
+
+
+def _xml_escape(text: str) -> str:
+    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
