@@ -1,0 +1,255 @@
+"""Delay compensation: the controller solves for the state at the time its command acts.
+
+A state estimate is already old when the controller gets it, and the command it computes acts
+later still: computed, sent (state timestamp → command sent, measured), then through the
+autopilot and the ESCs (``actuation_delay_s``, configured). Like PX4's EKF2 output predictor,
+which carries the delayed-horizon estimate to the present with the inputs applied since, the
+:class:`DelayCompensator` integrates the state estimate forward over that whole latency with the
+controller's own model (the RK4 of :mod:`onboard.model.dynamics`, the one definition of the
+dynamics) and the commands already sent, each taking effect ``actuation_delay_s`` after it was
+sent and passing through the first-order motor lag. The controller then solves from the
+predicted state, against the reference at the same (later) time.
+
+The split: the compensator is pure (no clock, no threads, no I/O; the caller passes every time),
+and :class:`DelayCompensatedController` wraps any controller of the
+:class:`~onboard.control.base.Controller` contract with it, so the onboard service's loop and
+the in-process benches (which fly the controllers without the service) use the same code.
+
+Use::
+
+    comp = DelayCompensator(model, actuation_delay_s=0.004, send_latency_s=0.001)
+    ctrl = DelayCompensatedController(make_controller("nmpc", model), comp)
+    out = ctrl.step(t_state_s, state, ref, params)   # ref sampled at t_state_s (shifted here)
+    ...send out...
+    comp.mark_sent(t_sent_s)                         # optional: measured send time (service loop)
+
+Without :meth:`DelayCompensator.mark_sent` (a batch simulator, where computing takes no
+simulated time) the command counts as sent ``send_latency_s`` after its state. With it, the send
+latency is learnt (a low-pass of the measured state → sent times) and the recorded command moves
+to its real send time. Several wrappers may share one compensator (NMPC and its fallback: the
+command history is the vehicle's, not a controller's).
+
+Times are seconds on one clock of the caller's choosing (monotonic in the service, simulated time
+in the benches); states are (13,) [pos_enu_m, vel_enu_m_s, quat_wxyz, rate_flu_rad_s].
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import casadi as ca
+import numpy as np
+
+from onboard.control.base import ControlOutput, ReferenceWindow
+from onboard.model import VehicleModel, layout
+from onboard.model.dynamics import rk4_expr
+
+_MAX_SUBSTEP_S = 0.0025      # RK4 substep of the prediction (the plant itself steps at 2 ms)
+
+
+class DelayCompensator:
+    """Predicts a state estimate forward over the measured + configured latency.
+
+    ``actuation_delay_s``: command sent → it acts (autopilot, ESCs), configured.
+    ``send_latency_s``: the initial estimate of state timestamp → command sent (learnt from
+    :meth:`mark_sent` when the caller reports send times).
+    ``motor_time_constant_s``: first-order lag of the rotor thrusts (default: the model's rotor).
+    ``max_horizon_s``: the prediction never spans more than this (a stale state is the
+    supervisor's business, not something to extrapolate over).
+    """
+
+    def __init__(self, model: VehicleModel, *, actuation_delay_s: float = 0.0, send_latency_s: float = 0.0,
+                 motor_time_constant_s: float | None = None, max_horizon_s: float = 0.05,
+                 latency_filter: float = 0.05, history: int = 64):
+        for name, value in (("actuation_delay_s", actuation_delay_s), ("send_latency_s", send_latency_s),
+                            ("max_horizon_s", max_horizon_s)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if not 0 < latency_filter <= 1:
+            raise ValueError(f"latency_filter must be in (0, 1], got {latency_filter!r}")
+        self.actuation_delay_s = float(actuation_delay_s)
+        self.send_latency_s = float(send_latency_s)
+        self.max_horizon_s = float(max_horizon_s)
+        tau = model.config.rotor.time_constant_s if motor_time_constant_s is None else motor_time_constant_s
+        self.motor_time_constant_s = max(0.0, float(tau))
+        self._latency_filter = float(latency_filter)
+        self._history_len = int(history)
+        # One RK4 step with the step length as an input, evaluated through a zero-copy buffer.
+        x = ca.SX.sym("x", layout.N_STATES)
+        u = ca.SX.sym("u", layout.N_INPUTS)
+        p = ca.SX.sym("p", layout.N_PARAMS)
+        h = ca.SX.sym("h")
+        fn = ca.Function("delay_rk4", [x, u, p, h], [rk4_expr(x, u, p, h, 1, True, model.spin_ccw)])
+        self._x = np.zeros(layout.N_STATES)
+        self._u = np.zeros(layout.N_INPUTS)
+        self._p = np.zeros(layout.N_PARAMS)
+        self._h = np.zeros(1)
+        self._out = np.zeros(layout.N_STATES)
+        self._fn = fn              # the buffer does not keep its Function alive
+        self._buf, self._eval = fn.buffer()
+        for i, arr in enumerate((self._x, self._u, self._p, self._h)):
+            self._buf.set_arg(i, memoryview(arr))
+        self._buf.set_res(0, memoryview(self._out))
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget the commands (e.g. on the ground, when nothing was flown)."""
+        self._cmds: deque[tuple[float, np.ndarray]] = deque(maxlen=self._history_len)  # (t_sent_s, thrusts_n)
+        self._t_state_last: float | None = None
+        self.last_horizon_s = 0.0
+        self.predictions = 0
+
+    @property
+    def latency_s(self) -> float:
+        """State timestamp → command acts: the learnt send latency plus the actuation delay."""
+        return self.send_latency_s + self.actuation_delay_s
+
+    def apply_time(self, t_state_s: float) -> float:
+        """When a command computed from a state stamped ``t_state_s`` acts."""
+        return t_state_s + min(self.latency_s, self.max_horizon_s)
+
+    def record_command(self, t_sent_s: float, thrusts_n: np.ndarray) -> None:
+        """A command sent at ``t_sent_s`` (it acts ``actuation_delay_s`` later)."""
+        if self._cmds and t_sent_s < self._cmds[-1][0]:
+            t_sent_s = self._cmds[-1][0]          # never out of order
+        self._cmds.append((float(t_sent_s), np.array(thrusts_n, dtype=float)))
+
+    def mark_sent(self, t_sent_s: float) -> None:
+        """The newest command really went out at ``t_sent_s``: move it there and learn the
+        state → sent latency from it."""
+        if not self._cmds:
+            return
+        _, u = self._cmds[-1]
+        self._cmds[-1] = (float(t_sent_s), u)
+        if self._t_state_last is not None:
+            sample = min(max(t_sent_s - self._t_state_last, 0.0), self.max_horizon_s)
+            self.send_latency_s += self._latency_filter * (sample - self.send_latency_s)
+
+    # --------------------------------------------------------------- predict
+    def predict(self, state: np.ndarray, t_state_s: float, t_target_s: float, params_row: np.ndarray) -> np.ndarray:
+        """``state`` (stamped ``t_state_s``) integrated to ``t_target_s`` with the model at
+        ``params_row`` (one row of stage parameters: mass, inertia, drag, f_ext, ...).
+
+        Returns a new array; the input unchanged when no command is known yet (nothing to
+        integrate with) or when ``t_target_s <= t_state_s``."""
+        self._t_state_last = float(t_state_s)
+        horizon = min(t_target_s - t_state_s, self.max_horizon_s)
+        x = np.array(state, dtype=float)
+        self.last_horizon_s = 0.0
+        if horizon <= 0 or not self._cmds or not np.all(np.isfinite(x)):
+            return x
+        t_end = t_state_s + horizon
+        d = self.actuation_delay_s
+        cmds = self._cmds
+        # The thrusts at t_state: the lag run over the commands that acted before it.
+        i = 0
+        u_eff = cmds[0][1].copy()
+        t = cmds[0][0] + d
+        n = len(cmds)
+        while i + 1 < n and cmds[i + 1][0] + d <= t_state_s:
+            self._lag(u_eff, cmds[i][1], cmds[i + 1][0] + d - t)
+            t = cmds[i + 1][0] + d
+            i += 1
+        if t < t_state_s:
+            self._lag(u_eff, cmds[i][1], t_state_s - t)
+        np.copyto(self._p, params_row)
+        np.copyto(self._x, x)
+        t = t_state_s
+        while t < t_end - 1e-9:
+            t_next_cmd = cmds[i + 1][0] + d if i + 1 < n else math.inf
+            h = min(_MAX_SUBSTEP_S, t_end - t, t_next_cmd - t)
+            u_cmd = cmds[i][1]
+            # Mean thrust of the first-order lag over the substep (exact for the held command).
+            tau = self.motor_time_constant_s
+            if tau > 0:
+                a = math.exp(-h / tau)
+                mean_frac = 1.0 - tau / h * (1.0 - a) if h > 0 else 0.0
+                np.copyto(self._u, u_eff + mean_frac * (u_cmd - u_eff))
+                u_eff += (1.0 - a) * (u_cmd - u_eff)
+            else:
+                np.copyto(self._u, u_cmd)
+                np.copyto(u_eff, u_cmd)
+            self._h[0] = h
+            self._eval()
+            np.copyto(self._x, self._out)
+            t += h
+            if t >= t_next_cmd - 1e-12:
+                i += 1
+        self.last_horizon_s = horizon
+        self.predictions += 1
+        return self._x.copy()
+
+    def _lag(self, u_eff: np.ndarray, u_cmd: np.ndarray, dt_s: float) -> None:
+        if dt_s <= 0:
+            return
+        tau = self.motor_time_constant_s
+        a = math.exp(-dt_s / tau) if tau > 0 else 0.0
+        u_eff += (1.0 - a) * (u_cmd - u_eff)
+
+
+def shift_reference(ref: ReferenceWindow, delta_s: float) -> ReferenceWindow:
+    """The reference window ``delta_s`` later (rows interpolated linearly, the last row held;
+    quaternions renormalised). ``delta_s`` is clipped to [0, ref.dt_s]."""
+    a = min(max(delta_s / ref.dt_s, 0.0), 1.0) if ref.dt_s > 0 else 0.0
+    if a == 0.0:
+        return ref
+
+    def sh(arr: np.ndarray) -> np.ndarray:
+        out = arr.copy()
+        out[:-1] += a * (arr[1:] - arr[:-1])
+        return out
+
+    quat = sh(ref.quat_wxyz)
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    return ReferenceWindow(dt_s=ref.dt_s, pos_enu_m=sh(ref.pos_enu_m), vel_enu_m_s=sh(ref.vel_enu_m_s),
+                           acc_enu_m_s2=sh(ref.acc_enu_m_s2), jerk_enu_m_s3=sh(ref.jerk_enu_m_s3),
+                           yaw_rad=sh(np.unwrap(ref.yaw_rad)), quat_wxyz=quat, rate_flu_rad_s=sh(ref.rate_flu_rad_s),
+                           thrusts_n=sh(ref.thrusts_n), size_m=sh(ref.size_m))
+
+
+class DelayCompensatedController:
+    """Any controller, fed the state predicted to when its command acts.
+
+    ``step(t_s, state, ref, params)``: ``t_s`` is the state's timestamp and ``ref`` the reference
+    sampled at ``t_s``; the state is predicted to :meth:`DelayCompensator.apply_time` and the
+    reference shifted to it (``shift_reference=False`` when the caller samples the reference at
+    ``apply_time`` itself). The inner controller's disturbance estimate, if it has one
+    (``observer.force_enu_n`` / ``torque_flu_nm``), is part of the prediction model. The output
+    is recorded as sent ``send_latency_s`` after the state (see :meth:`DelayCompensator.mark_sent`).
+    ``enabled = False`` passes everything through untouched (and still records the commands).
+    """
+
+    def __init__(self, inner, compensator: DelayCompensator, *, shift_reference: bool = True, enabled: bool = True):
+        self.inner = inner
+        self.compensator = compensator
+        self.shift_reference = shift_reference
+        self.enabled = enabled
+        self.name = inner.name
+
+    def __getattr__(self, name):          # inject_failure, solution, observer, ... of the inner one
+        return getattr(self.inner, name)
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.compensator.reset()
+
+    def step(self, t_s: float, state: np.ndarray, ref: ReferenceWindow, stage_params: np.ndarray) -> ControlOutput:
+        comp = self.compensator
+        if self.enabled:
+            t_apply = comp.apply_time(t_s)
+            row = stage_params[0]
+            obs = getattr(self.inner, "observer", None)
+            if obs is not None and getattr(obs, "force_enu_n", None) is not None:
+                row = row.copy()
+                row[layout.SL_F_EXT] += obs.force_enu_n
+                row[layout.SL_TAU_EXT] += obs.torque_flu_nm
+            state = comp.predict(state, t_s, t_apply, row)
+            if self.shift_reference:
+                ref = shift_reference(ref, t_apply - t_s)
+            t_step = t_apply
+        else:
+            t_step = t_s
+        out = self.inner.step(t_step, state, ref, stage_params)
+        comp.record_command(t_s + comp.send_latency_s, out.thrusts_n)
+        return out
