@@ -35,9 +35,10 @@ $(STAMP): pyproject.toml
 firmware: apt
 	$(MAKE) -C firmware_servo
 
+# RINGROTOR_REQUIRE_SIMAVR=1: tests that need the real firmware under simavr fail (not skip) without it.
 test: setup
 	@if [ -f firmware_servo/Makefile ]; then $(MAKE) -s -C firmware_servo all host; fi
-	$(PY) -m pytest $(PYTEST_ARGS)
+	RINGROTOR_REQUIRE_SIMAVR=1 $(PY) -m pytest $(PYTEST_ARGS)
 
 demo: setup
 	@if [ -f firmware_servo/Makefile ]; then $(MAKE) -s -C firmware_servo all host; fi

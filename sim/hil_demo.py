@@ -59,12 +59,13 @@ def thrust_levels(log_path: Path) -> dict:
             "payload_estimate_kg": float(est[np.isfinite(est)][-1]) if np.isfinite(est).any() else None}
 
 
-def run_experiment(key: str, mission: str, world: str, start_enu_m, workdir: Path, plots: bool) -> dict:
+def run_experiment(key: str, mission: str, world: str, start_enu_m, workdir: Path, plots: bool,
+                   servo_board: str = "auto") -> dict:
     from sim.hil import HilRig, RigConfig
 
     t0 = time.monotonic()
     sim = {"sim": {"initial_pos_enu_m": list(start_enu_m)}}
-    with HilRig(RigConfig(workdir=workdir / key, world=world, sim=sim)) as rig:
+    with HilRig(RigConfig(workdir=workdir / key, world=world, sim=sim, servo_board=servo_board)) as rig:
         proc = rig.gs("mission", "run", rig.cfg.vehicle_id, mission, "--timeout-s", "5")
         sim = rig.sim_status()
         rig.stop_service()
@@ -74,6 +75,7 @@ def run_experiment(key: str, mission: str, world: str, start_enu_m, workdir: Pat
               and not world_status.get("collisions"), "crashed": sim.get("crashed"),
               "collisions": world_status.get("collisions"), "min_clearance_m": world_status.get("min_clearance_m"),
               "objects": world_status.get("objects"), "wall_s": time.monotonic() - t0,
+              "servo_board": sim.get("servo_board"),
               "log": str(logs[-1]) if logs else None, "gs_output": proc.stdout[-2000:] + proc.stderr[-1000:]}
     if key.startswith("grasp") and logs:
         result["thrusts"] = thrust_levels(logs[-1])
@@ -102,6 +104,7 @@ def run_builtin_sequence(workdir: Path, plots: bool) -> dict:
     err = err[flying[: len(err)]]
     result = {"experiment": "builtin", "exit_code": rc, "ok": rc == 0 and not sim.get("crashed"),
               "crashed": sim.get("crashed"), "wall_s": time.monotonic() - t0, "log": str(logs[-1]),
+              "servo_board": sim.get("servo_board"),
               "tracking_error_mean_m": float(err.mean()), "tracking_error_max_m": float(err.max()),
               "gs_output": ""}
     if plots:
@@ -120,14 +123,15 @@ def run_hil_demo(args) -> int:
     print("-- the built-in flight: take off, morph L->S->L, 8-figure at 1.5 m/s, land", flush=True)
     res = run_builtin_sequence(workdir, not args.no_plots)
     results.append(res)
-    print(f"   {'OK ' if res['ok'] else 'FAILED'} in {res['wall_s']:.0f} s, tracking error mean "
+    print(f"   {'OK ' if res['ok'] else 'FAILED'} in {res['wall_s']:.0f} s, servo board {res['servo_board']}, "
+          f"tracking error mean "
           f"{res['tracking_error_mean_m'] * 100:.1f} cm, max {res['tracking_error_max_m'] * 100:.1f} cm; "
           f"log {res['log']}", flush=True)
     for key, title, mission, world, start in EXPERIMENTS:
         print(f"-- {title}: ringrotor-gs mission run rr1 {mission}", flush=True)
         res = run_experiment(key, mission, world, start, workdir, not args.no_plots)
         results.append(res)
-        line = f"   {'OK ' if res['ok'] else 'FAILED'} in {res['wall_s']:.0f} s"
+        line = f"   {'OK ' if res['ok'] else 'FAILED'} in {res['wall_s']:.0f} s, servo board {res['servo_board']}"
         if res.get("min_clearance_m"):
             line += f", smallest clearance {_fmt_clearance(res['min_clearance_m'])}"
         if res.get("thrusts"):
@@ -143,8 +147,12 @@ def run_hil_demo(args) -> int:
         print(line, flush=True)
         if not res["ok"]:
             print(res["gs_output"], file=sys.stderr)
+    boards = sorted({str(r.get("servo_board")) for r in results})
     out = workdir / "demo_summary.json"
     out.write_text(json.dumps(results, indent=1, default=str))
+    print(f"servo board that ran: {', '.join(boards)}"
+          + ("" if boards == ["simavr"] else " (not the real firmware under simavr: build it with "
+             "`make -C firmware_servo host` where libsimavr-dev is installed)"))
     print(f"summary: {out}; flight logs and plots under {workdir}")
     return 0 if all(r["ok"] for r in results) else 1
 

@@ -146,7 +146,7 @@ class SimVehicle:
         parts = [f"{n} udp {self.cfg.mavlink.bind_host}:{ep.local_port} -> {ep.target[0]}:{ep.target[1]}"
                  for n, ep in self.endpoints.items()]
         if self.board is not None:
-            parts.append(f"servo board pty {self.board.pty_path}")
+            parts.append(f"servo board {self.board.kind} on pty {self.board.pty_path}")
         return "; ".join(parts)
 
     def run(self, duration_s: float | None = None) -> None:
@@ -254,6 +254,7 @@ class SimVehicle:
             "links": {n: {"bind": [self.cfg.mavlink.bind_host, ep.local_port], "target": list(ep.target),
                           "peer": list(ep.peer) if ep.peer else None} for n, ep in self.endpoints.items()},
             "servo_pty": getattr(self.board, "pty_path", None),
+            "servo_board": self.board.kind if self.board is not None else "none",   # what runs, never "auto"
             "armed": ap.armed,
             "mode": ap.mode.name,
             "landed_state": ap.landed_state.name,

@@ -92,12 +92,9 @@ def start_rig(workdir: Path, servo_board: str) -> HilRig:
 
 
 def board_kind(rig: HilRig) -> str:
-    """Which servo board the sim runs: the simavr host program is a child process of the sim."""
-    try:
-        names = {c.name() for c in rig.sim.ps().children(recursive=True)}
-    except Exception:  # noqa: BLE001 - psutil races with exiting processes
-        names = set()
-    return "simavr" if any("simavr" in n for n in names) else rig.cfg.servo_board
+    """Which servo board the sim really runs ("simavr", "shared-lib" or "none"; never "auto"):
+    the sim names it in its status file."""
+    return rig.sim_status()["servo_board"]
 
 
 class ProcessSampler:

@@ -410,9 +410,13 @@ class SharedLibServoBoard(ServoBoardSim):
 
 
 def open_board(kind: Literal["auto", "simavr", "shared-lib"] = "auto", **kw) -> ServoBoardSim:
-    """Create (not start) a board; "auto" picks simavr when its build is available."""
+    """Create (not start) a board; "auto" picks simavr when its build is available (a warning
+    says so when it falls back). The board's ``kind`` is the one that really runs: outputs name it."""
     if kind == "auto":
         kind = "simavr" if SimavrServoBoard.available() else "shared-lib"
+        if kind == "shared-lib":
+            log.warning("servo board auto: the simavr host program is not built (%s), running the firmware's "
+                        "C core (shared-lib) instead of the real firmware", core_lib.simavr_host_program())
     if kind == "simavr":
         return SimavrServoBoard(**kw)
     if kind == "shared-lib":

@@ -1,5 +1,6 @@
-"""``ringrotor-onboard check``: the preflight against a running sim vehicle with a servo board,
-and its failures (nothing on the MAVLink port, wrong firmware, missing solver, bad config)."""
+"""``ringrotor-onboard check``: the preflight against a running sim vehicle with its servo board
+(the real firmware under simavr), and its failures (nothing on the MAVLink port, wrong firmware,
+missing solver, bad config)."""
 from __future__ import annotations
 
 import json
@@ -37,8 +38,9 @@ def solver_cache():
 
 @pytest.fixture
 def vehicle(sim_vehicle):
-    sim = sim_vehicle({"sim": {"servo_board": "auto"}})
+    sim = sim_vehicle({"sim": {"servo_board": "simavr"}})
     st = sim.wait_status(lambda s: s.get("servo_pty"), 20.0, "the servo board pty")
+    assert st["servo_board"] == "simavr"
     return sim, st["servo_pty"]
 
 
@@ -49,6 +51,7 @@ def service_config(tmp_path, mavlink_url: str, servo_url: str, **servo) -> dict:
             "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_tcp_port()}"], "connect": []}}
 
 
+@pytest.mark.simavr
 def test_that_every_check_passes_against_the_sim_vehicle_with_its_servo_board(vehicle, solver_cache, tmp_path):
     sim, pty = vehicle
     rc, checks, _ = run_check(service_config(tmp_path, sim.onboard_url, pty), tmp_path)
@@ -60,6 +63,7 @@ def test_that_every_check_passes_against_the_sim_vehicle_with_its_servo_board(ve
     assert (tmp_path / "logs").is_dir()
 
 
+@pytest.mark.simavr
 def test_that_a_wrong_expected_firmware_fails_the_servo_check(vehicle, tmp_path):
     sim, pty = vehicle
     cfg = service_config(tmp_path, sim.onboard_url, pty, expected_firmware="9.9.9")

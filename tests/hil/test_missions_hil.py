@@ -15,20 +15,24 @@ pytestmark = pytest.mark.hil
 BY_KEY = {e[0]: e for e in EXPERIMENTS}
 
 
+@pytest.mark.simavr
 @pytest.mark.parametrize("key", ["gap", "hole"])
 def test_that_the_vehicle_crosses_the_paper_gaps_without_touching_them(key, tmp_path):
     _, _, mission, world, start = BY_KEY[key]
-    res = run_experiment(key, mission, world, start, tmp_path, plots=False)
+    res = run_experiment(key, mission, world, start, tmp_path, plots=False, servo_board="simavr")
     assert res["exit_code"] == 0, res["gs_output"]
+    assert res["servo_board"] == "simavr"   # the sim's status file names the board that ran
     assert not res["crashed"] and res["collisions"] == 0
     clearance = min(res["min_clearance_m"].values())
     assert clearance > 0.01, res["min_clearance_m"]
 
 
+@pytest.mark.simavr
 def test_that_the_express_box_is_grasped_carried_and_released_with_the_thrusts_rising_and_returning(tmp_path):
     _, _, mission, world, start = BY_KEY["grasp"]
-    res = run_experiment("grasp", mission, world, start, tmp_path, plots=False)
+    res = run_experiment("grasp", mission, world, start, tmp_path, plots=False, servo_board="simavr")
     assert res["exit_code"] == 0, res["gs_output"]
+    assert res["servo_board"] == "simavr"   # the sim's status file names the board that ran
     assert not res["crashed"] and res["collisions"] == 0
     th = res["thrusts"]
     weight_box_n = 0.20 * 9.81

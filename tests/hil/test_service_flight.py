@@ -1,12 +1,11 @@
 """The onboard service flies the simulated vehicle: separate processes, real UDP, a real pty.
 
-The sim vehicle runs the servo board (the real firmware under simavr where installed); the
-onboard service runs unchanged, with the NMPC, from its config file.
+The built-in flight runs the real servo firmware under simavr (a ``simavr`` test: required under
+``make test``); the onboard service runs unchanged, with the NMPC, from its config file.
 """
 from __future__ import annotations
 
 import json
-import shutil
 import sys
 
 import numpy as np
@@ -20,22 +19,12 @@ CHANNELS = ("/state", "/reference", "/commands", "/thrusts", "/size", "/solver",
             "/payload", "/mission")
 
 
-def _board_kind() -> str:
-    return "simavr" if shutil.which("simavr") or _has_simavr_host() else "shared-lib"
-
-
-def _has_simavr_host() -> bool:
-    from pathlib import Path
-
-    return (Path(__file__).resolve().parents[2] / "firmware_servo/build/simavr_host").exists()
-
-
 def fly(sim_vehicle, processes, tmp_path, *, mission: str | None = None, offboard_mode: str = "motors",
-        board: str | None = None, extra_sim: dict | None = None, timeout_s: float = 120.0):
+        board: str = "simavr", extra_sim: dict | None = None, timeout_s: float = 120.0):
     """Start the sim and the onboard service; fly ``mission`` (default: the built-in sequence)."""
-    board = board or _board_kind()
     sim = sim_vehicle({"sim": {"servo_board": board, **(extra_sim or {})}})
     st = sim.wait_status(lambda s: s.get("servo_pty"), 20.0, "the servo board pty")
+    assert st["servo_board"] == board, st["servo_board"]   # the board that runs, as the sim names it
     cfg = {
         "schema_version": 1, "vehicle_id": "rr-test",
         "mavlink": {"url": sim.onboard_url, "offboard_mode": offboard_mode, "connect_timeout_s": 10.0},
@@ -54,13 +43,14 @@ def fly(sim_vehicle, processes, tmp_path, *, mission: str | None = None, offboar
     return sim, json.loads(status.read_text()), sorted((tmp_path / "logs").glob("*.mcap"))[-1]
 
 
+@pytest.mark.simavr
 def test_that_the_onboard_service_flies_the_builtin_sequence_in_hil(sim_vehicle, processes, tmp_path):
     from onboard.service.flightlog import read_flight_log
 
     sim, status, log_path = fly(sim_vehicle, processes, tmp_path)
     assert status["mission"] == "completed"
     final = sim.status()
-    assert not final["crashed"]
+    assert final["servo_board"] == "simavr" and not final["crashed"]
     assert final["on_ground"] and not final["armed"]
     log = read_flight_log(log_path)
     for channel in CHANNELS:

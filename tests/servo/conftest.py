@@ -12,10 +12,11 @@ import pytest
 from onboard.servo.link import ServoLink, ServoLinkConfig
 from onboard.servo.port import ServoPortAdapter
 from sim.servo_board import core_lib
-from sim.servo_board.board import SimavrServoBoard, open_board
+from sim.servo_board.board import open_board
 
 FIRMWARE = Path(core_lib.FIRMWARE_DIR)
-BOARD_KINDS = ["simavr", "shared-lib"]
+# the simavr board only where it can run (tests/conftest.py: required under make test)
+BOARD_KINDS = [pytest.param("simavr", marks=pytest.mark.simavr), "shared-lib"]
 
 
 @pytest.fixture(scope="session")
@@ -45,8 +46,6 @@ def no_leaks():
 
 @pytest.fixture(params=BOARD_KINDS)
 def board_kind(request, firmware_build) -> str:
-    if request.param == "simavr" and not SimavrServoBoard.available():
-        pytest.skip("simavr host program not built (simavr missing)")
     return request.param
 
 
@@ -57,6 +56,7 @@ def make_board(board_kind, no_leaks):
 
     def make(**kw):
         b = open_board(board_kind, **kw)
+        assert b.kind == board_kind   # the board that runs is the one the test is named for
         boards.append(b)
         return b.start()
 

@@ -8,13 +8,11 @@ import psutil
 import pytest
 
 from sim.servo_board import core_lib
-from sim.servo_board.board import SimavrServoBoard
+pytestmark = pytest.mark.simavr
 
 
 @pytest.fixture
 def host_cmd(firmware_build):
-    if not SimavrServoBoard.available():
-        pytest.skip("simavr host program not built (simavr missing)")
     return [str(core_lib.simavr_host_program()), str(core_lib.firmware_elf())]
 
 

@@ -21,8 +21,6 @@ from sim.servo_board.wire import publish_symlink
 
 @pytest.fixture
 def host_cmd(firmware_build):
-    if not SimavrServoBoard.available():
-        pytest.skip("simavr host program not built (simavr missing)")
     return [str(core_lib.simavr_host_program()), str(core_lib.firmware_elf())]
 
 
@@ -51,6 +49,7 @@ def stop_for(pid: int, pause_s: float) -> None:
         os.kill(pid, signal.SIGCONT)
 
 
+@pytest.mark.simavr
 def test_that_the_simavr_host_resumes_real_time_after_being_descheduled(host_cmd):
     proc = subprocess.Popen(host_cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                             bufsize=0)
@@ -72,9 +71,8 @@ def test_that_the_simavr_host_resumes_real_time_after_being_descheduled(host_cmd
         proc.stdout.close()
 
 
+@pytest.mark.simavr
 def test_that_the_link_gets_telemetry_again_after_the_simavr_host_was_descheduled(firmware_build, no_leaks):
-    if not SimavrServoBoard.available():
-        pytest.skip("simavr host program not built (simavr missing)")
     with SimavrServoBoard() as board, ServoLink(ServoLinkConfig(board.pty_path)) as link:
         link.wait_state(1.0)
         stop_for(board.host_pid, 1.2)  # longer than the link's 0.5 s silence timeout and the board's 1 s
