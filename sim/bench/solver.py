@@ -34,29 +34,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _scenario(model, v_max: float, duration_s: float, horizon: int, dt_s: float):
-    """(reference(t, size), duration) for the 8-figure while morphing, or hover + offset."""
-    try:
-        from onboard.control.trajectories import Figure8, PeriodicMorph, ReferenceBuilder
-    except ImportError:
-        from onboard.control.nmpc import hover_window
-        return (lambda t, size: hover_window(model, (0.0, 0.0, 1.5), model.size_max_m, horizon, dt_s)), duration_s, "hover"
+    """(reference(t, size), duration, name) for the 8-figure while morphing (no fallback: an
+    import error is a broken install and ends the bench)."""
+    from onboard.control.trajectories import Figure8, PeriodicMorph, ReferenceBuilder
+
     traj = Figure8(v_max_m_s=v_max, length_m=4.0, height_m=1.5, loops=2)
     builder = ReferenceBuilder(model, traj, PeriodicMorph(period_s=4.0), horizon, dt_s)
     return (lambda t, size: builder.build(t, size)[0]), min(duration_s, traj.duration_s), f"figure8 {v_max} m/s + morph"
 
 
-def _controllers(model, args, say):
+def _controllers(model, args, say) -> dict:
+    """The NMPC and both baselines (PID, LQR): every one is measured, none is optional."""
+    from onboard.control.baselines import BodyRateLqrController, LeePidController
     from onboard.control.nmpc.controller import NmpcController
 
-    out = {"nmpc": NmpcController(vehicle=model, cache_dir=args.cache_dir, progress=say)}
-    try:
-        from onboard.control.baselines import BodyRateLqrController, LeePidController
-    except ImportError as exc:
-        log.warning("baselines not available: %s", exc)
-        return out, f"not available ({exc})"
-    out["pid"] = LeePidController(model)
-    out["lqr"] = BodyRateLqrController(model)
-    return out, None
+    return {"nmpc": NmpcController(vehicle=model, cache_dir=args.cache_dir, progress=say),
+            "pid": LeePidController(model), "lqr": BodyRateLqrController(model)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -66,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
 
     model = VehicleModel.default()
     say = (lambda msg: print(msg, file=sys.stderr, flush=True))
-    controllers, missing = _controllers(model, args, say)
+    controllers = _controllers(model, args, say)
     nmpc = controllers["nmpc"]
     n, dt = nmpc.config.horizon_steps, nmpc.config.dt_s
     reference, duration, scenario = _scenario(model, args.v_max, args.duration_s, n, dt)
@@ -96,8 +89,7 @@ def run(args: argparse.Namespace) -> int:
         "targets_ms": TARGETS_MS,
     }
     for name in ("pid", "lqr"):
-        result[f"{name}_step_ms"] = (distribution(logs[name].step_ms[skip:]) if name in logs
-                                     else {"available": False, "reason": missing})
+        result[f"{name}_step_ms"] = distribution(logs[name].step_ms[skip:])
     out = args.out or results_dir() / "bench_solver.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json(out, result)
@@ -109,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
         rows = []
         for key in ("nmpc_solve_ms", "nmpc_step_ms", "pid_step_ms", "lqr_step_ms"):
             d = result[key]
-            rows.append([key] + ([d["median"], d["p90"], d["p99"], d["max"]] if "median" in d else ["not available"] + [None] * 3))
+            rows.append([key, d["median"], d["p90"], d["p99"], d["max"]])
         print_table(["ms", "median", "p90", "p99", "max"], rows, title=f"bench solver: {scenario}, {duration:.1f} s")
         print(f"real-time factor (batch simulator, NMPC): {result['realtime_factor']:.1f}x")
         print(f"wrote {out}")
