@@ -8,6 +8,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
 from onboard.errors import ConfigError
 from onboard.interface.limits import VehicleLimits
 
@@ -83,8 +85,21 @@ def _trajectory_3d(flog, plt):
         ax.plot(r[:, 0], r[:, 1], r[:, 2], "k--", lw=0.9, label="reference")
     ax.plot(p[:, 0], p[:, 1], p[:, 2], color="tab:blue", label="flown")
     ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]")
+    equal_axes_3d(ax, p if r is None else np.vstack([p, r]))
     ax.legend(loc="upper left")
     return fig
+
+
+def equal_axes_3d(ax, points_m: np.ndarray, min_span_m: float = 0.5) -> float:
+    """One metre is as long on every axis: a cube around the points (at least ``min_span_m``
+    wide), so a few millimetres of noise on a still axis do not fill the plot. Returns the span."""
+    finite = points_m[np.all(np.isfinite(points_m), axis=1)]
+    lo, hi = (finite.min(axis=0), finite.max(axis=0)) if len(finite) else (np.zeros(3), np.zeros(3))
+    centre, span = (lo + hi) / 2.0, max(float(np.max(hi - lo)), min_span_m)
+    for setter, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
+        setter(c - span / 2.0, c + span / 2.0)
+    ax.set_box_aspect((1.0, 1.0, 1.0))
+    return span
 
 
 def _trajectory_2d(flog, plt):
@@ -153,8 +168,6 @@ def _thrusts(flog, plt):
 
 
 def _tracking_error(flog, plt):
-    import numpy as np
-
     st, ref = flog["/state"], flog["/reference"]
     if not len(st) or not len(ref):
         return None

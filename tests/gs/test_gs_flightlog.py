@@ -134,3 +134,28 @@ def test_that_a_long_flight_log_rotates_into_readable_parts_with_every_message(t
     assert not any(lg.truncated for lg in logs)
     values = [v for lg in logs for v in lg["/thrusts"].array("thrusts_n")[:, 3]]
     assert values == [float(i) for i in range(n)]
+
+
+def test_that_the_3d_trajectory_plot_gives_a_metre_the_same_length_on_every_axis(tmp_path):
+    """A flight along x with millimetres of noise in y and z must not fill the plot in y and z."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from groundstation.commands.logplot import equal_axes_3d
+
+    t = np.linspace(0.0, 1.0, 200)
+    pos = np.column_stack([3.0 * t, 0.002 * np.sin(40 * t), 1.0 + 0.001 * np.cos(30 * t)])
+    fig = plt.figure()
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(pos[:, 0], pos[:, 1], pos[:, 2])
+    assert equal_axes_3d(ax, pos) == pytest.approx(3.0)
+    spans = [np.ptp(lim) for lim in (ax.get_xlim(), ax.get_ylim(), ax.get_zlim())]
+    assert spans == pytest.approx([3.0, 3.0, 3.0])
+    box = np.asarray(ax.get_box_aspect())
+    assert box / box[0] == pytest.approx([1.0, 1.0, 1.0])
+    # every point inside the cube
+    for k, lim in enumerate((ax.get_xlim(), ax.get_ylim(), ax.get_zlim())):
+        assert lim[0] <= pos[:, k].min() and pos[:, k].max() <= lim[1]
+    plt.close(fig)
