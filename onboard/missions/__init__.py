@@ -1,8 +1,7 @@
 """Mission execution onboard: the executor (missions → reference windows, size targets and the
 controller's payload), its planning pieces, and the online payload estimator."""
-from onboard.missions.executor import (
-    ExecutorConfig, MissionExecutor, Segment, VehicleSnapshot, builtin_sequence,
-)
+from onboard.missions.config import ExecutorConfig
+from onboard.missions.executor import MissionExecutor, Segment, VehicleSnapshot, builtin_sequence
 from onboard.missions.payload_estimator import EstimatorConfig, PayloadEstimate, PayloadEstimator
 
 __all__ = ["ExecutorConfig", "MissionExecutor", "Segment", "VehicleSnapshot", "builtin_sequence",

@@ -18,6 +18,7 @@ from onboard.control.trajectories.smoothstep import smoothstep_integral
 from onboard.control.trajectories.template import Trajectory, as_times
 from onboard.interface.limits import VehicleLimits
 from onboard.interface.schemas import CrossGap
+from onboard.servo.model import SERVO_MODEL
 
 # Peak of the derivative of the degree-5 smoothstep: a velocity ramp v·s5(t/T) peaks at 1.875 v/T.
 _VEL_RAMP_PEAK = 1.875
@@ -92,10 +93,12 @@ class PeriodicSizeMorph:
 @dataclass(frozen=True)
 class ServoPlanModel:
     """The planner's model of the size servo: first order (eq. 13) with the DS3230's rate limit
-    (sim/servo_board/mechanics.py: 80.6 mm/s, about 1.6 s from L to S)."""
+    (about 1.6 s from L to S). ``sigma_s`` and ``max_rate_m_s`` default to the one onboard
+    source, onboard/servo/model.py; the service sets them from ``[control]`` (the same values the
+    NMPC's prediction uses). ``max_rate_m_s`` may be ``inf`` (no rate limit)."""
 
-    sigma_s: float = 0.15
-    max_rate_m_s: float = 0.08
+    sigma_s: float = SERVO_MODEL.sigma_s
+    max_rate_m_s: float = SERVO_MODEL.max_rate_m_s
     plan_rate_m_s: float = 0.065  # rate of planned L_ref moves (margin below max_rate)
     smooth_s: float = 0.3         # rate changes of a move
 

@@ -163,21 +163,19 @@ def check_servo(t: Target) -> tuple[Verdict, str]:
 
 
 def solver_library(cfg) -> Path | None:
-    """The cache file the service would load for its NMPC (None when it uses none). Mirrors
-    Service.open → control.factory.make_controller (NmpcConfig with its default 10 ms period)."""
+    """The cache file the service would load for its NMPC (None when it uses none): the
+    config's own ``cfg.nmpc`` (period, horizon and cache directory resolved by the config)."""
     if cfg.control.controller != "nmpc":
         return None
     from onboard.control.nmpc.codegen import cache_key, library_path
-    from onboard.control.nmpc.config import NmpcConfig
     from onboard.control.nmpc.problem import NmpcProblem
     from onboard.control.nmpc.solver import LIB_NAME
     from onboard.model import VehicleModel
 
     model = VehicleModel.from_toml(cfg.vehicle_model) if cfg.vehicle_model else VehicleModel.default()
-    nmpc = NmpcConfig(control_period_s=0.01)
+    nmpc = cfg.nmpc
     problem = NmpcProblem(nmpc, model.spin_ccw)
-    cache_dir = Path(cfg.control.solver_cache_dir).expanduser() if cfg.control.solver_cache_dir else nmpc.cache_path
-    return library_path(cache_dir, LIB_NAME, cache_key(problem.key_material(), nmpc.opt_flags))
+    return library_path(nmpc.cache_path, LIB_NAME, cache_key(problem.key_material(), nmpc.opt_flags))
 
 
 def check_solver(t: Target) -> tuple[Verdict, str]:

@@ -1,17 +1,51 @@
-"""Typed, validated configuration of the onboard service (TOML, versioned).
+"""Typed, validated configuration of the onboard service (TOML, versioned): ONE object,
+:class:`ServiceConfig`, from which the service builds everything it runs.
 
 See config/onboard.example.toml for a documented example. Unknown keys and wrong types are
 errors that name the file and the field.
+
+Facts that several parts need are resolved here, once, so that no part reads a second copy:
+
+- the control period: ``[control].rate_hz`` → ``cfg.nmpc.control_period_s`` (the NMPC's
+  warm-start shift) and ``cfg.control.period_s`` (the loop, the LQR's discretisation); an
+  ``[nmpc] control_period_s`` that disagrees with ``rate_hz`` is refused;
+- the servo model: ``[control].servo_sigma_s`` / ``servo_max_rate_m_s`` (defaults:
+  onboard/servo/model.py) → the NMPC's size prediction AND ``cfg.executor.servo`` (the mission
+  planner, the grasp's contact detector); ``[executor]`` has no ``servo`` key;
+- the NMPC's horizon (``cfg.nmpc.horizon_steps``, ``dt_s``) is the executor's reference window;
+- the solver cache: ``[control].solver_cache_dir`` → ``cfg.nmpc.cache_dir``.
+
+Adding a section (e.g. ``[mocap]``):
+
+1. write ``class MocapSection(_S)`` here (or in the owning package, imported here) with a default
+   for every field, units in the names, ``PosFloat`` / ``Literal`` / ``msgspec.Meta`` for bounds;
+2. add ``mocap: MocapSection = MocapSection()`` to :class:`ServiceConfig` (a missing table then
+   means "all defaults"; unknown keys are errors for free);
+3. cross-field checks (between sections) go into :func:`_check_and_resolve`, raising
+   :class:`ConfigError` with ``source`` and the dotted key;
+4. document the keys in config/onboard.example.toml; ``tests/service/test_service_config.py``
+   loads that example, so a typo there fails a test.
+
+Sections that are frozen dataclasses of their own package (``NmpcConfig``, ``ExecutorConfig``)
+work the same way; :func:`_reject_unknown` gives them the unknown-key check msgspec only applies
+to Structs.
 """
 from __future__ import annotations
 
+import dataclasses
+import math
+import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import msgspec
 
+from onboard.control.nmpc.config import NmpcConfig
 from onboard.errors import ConfigError
 from onboard.interface.missionfile import read_toml
+from onboard.missions.config import ExecutorConfig
+from onboard.missions.planning import ServoPlanModel
+from onboard.servo.model import SERVO_MODEL
 
 SCHEMA_VERSION = 1
 PosFloat = Annotated[float, msgspec.Meta(gt=0)]
@@ -44,11 +78,20 @@ class ServoSection(_S):
 class ControlSection(_S):
     controller: Literal["nmpc", "pid", "lqr"] = "nmpc"
     fallback: Literal["pid", "lqr"] = "lqr"
-    rate_hz: PosFloat = 100.0
+    rate_hz: PosFloat = 100.0                   # the control period (1 / rate_hz) of the loop and the NMPC
     stage_params: Literal["morph_aware", "frozen"] = "morph_aware"
-    servo_sigma_s: PosFloat = 0.15              # first-order servo time constant for the prediction
-    servo_max_rate_m_s: PosFloat | None = 0.08  # size rate limit of the servo (DS3230 full speed)
+    servo_sigma_s: PosFloat = SERVO_MODEL.sigma_s            # servo time constant: NMPC prediction, planner, contact
+    servo_max_rate_m_s: PosFloat | None = SERVO_MODEL.max_rate_m_s  # servo size rate limit; None: unlimited
     solver_cache_dir: str | None = None         # default ~/.cache/ringrotor/nmpc
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    def servo_plan_model(self) -> ServoPlanModel:
+        """The servo model every onboard part uses (planner, contact detector, NMPC prediction)."""
+        rate = self.servo_max_rate_m_s if self.servo_max_rate_m_s is not None else math.inf
+        return ServoPlanModel(sigma_s=self.servo_sigma_s, max_rate_m_s=rate)
 
 
 class MissionSection(_S):
@@ -83,6 +126,8 @@ class ServiceConfig(_S):
     mission: MissionSection = MissionSection()
     log: LogSection = LogSection()
     faults: FaultSection = FaultSection()
+    nmpc: NmpcConfig = NmpcConfig()             # onboard/control/nmpc/config.py (docs/nmpc.md)
+    executor: ExecutorConfig = ExecutorConfig()  # onboard/missions/config.py
     zenoh: dict[str, Any] | None = None        # onboard.comms.config.ZenohConfig; None = no Zenoh
 
 
@@ -96,6 +141,11 @@ def service_config_from_dict(raw: dict, source: str = "<dict>") -> ServiceConfig
     if raw.get("schema_version") != SCHEMA_VERSION:
         raise ConfigError(f"{source}: schema_version {raw.get('schema_version')!r} is not supported "
                           f"(expected {SCHEMA_VERSION})")
+    for key, cls, derived in (("nmpc", NmpcConfig, None), ("executor", ExecutorConfig, _EXECUTOR_DERIVED)):
+        table = raw.get(key, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{source}: [{key}] must be a table")
+        _reject_unknown(table, cls, key, source, derived)
     try:
         cfg = msgspec.convert(raw, ServiceConfig)
     except msgspec.ValidationError as exc:
@@ -105,9 +155,51 @@ def service_config_from_dict(raw: dict, source: str = "<dict>") -> ServiceConfig
         from onboard.comms.config import zenoh_config_from_table
 
         zenoh_config_from_table(cfg.zenoh, f"{source}: zenoh")
+    return _check_and_resolve(cfg, raw, source)
+
+
+# Keys of the dataclass sections that the service derives from another section (never set twice;
+# nmpc.control_period_s may be given when it equals 1 / control.rate_hz).
+_NMPC_DERIVED = {"control_period_s": "set [control].rate_hz (the NMPC runs at the loop's period)"}
+_EXECUTOR_DERIVED = {"servo": "set [control].servo_sigma_s / servo_max_rate_m_s (one servo model for all)"}
+
+
+def _check_and_resolve(cfg: ServiceConfig, raw: dict, source: str) -> ServiceConfig:
+    """Cross-section checks, then the derived facts written into their one place."""
     if not 0.0 <= cfg.mission.low_battery_frac < 1.0:
         raise ConfigError(f"{source}: mission.low_battery_frac must be in [0, 1)")
-    return cfg
+    ctl = cfg.control
+    nmpc_raw = raw.get("nmpc", {})
+    if "control_period_s" in nmpc_raw and not math.isclose(float(nmpc_raw["control_period_s"]), ctl.period_s,
+                                                            rel_tol=1e-9):
+        raise ConfigError(f"{source}: nmpc.control_period_s {nmpc_raw['control_period_s']!r} s disagrees with "
+                          f"control.rate_hz {ctl.rate_hz:g} (period {ctl.period_s:g} s); "
+                          f"{_NMPC_DERIVED['control_period_s']}")
+    cache_dir = cfg.nmpc.cache_dir
+    if ctl.solver_cache_dir is not None:
+        if cache_dir is not None and Path(cache_dir).expanduser() != Path(ctl.solver_cache_dir).expanduser():
+            raise ConfigError(f"{source}: nmpc.cache_dir {cache_dir!r} and control.solver_cache_dir "
+                              f"{ctl.solver_cache_dir!r} disagree; set one")
+        cache_dir = ctl.solver_cache_dir
+    try:
+        nmpc = cfg.nmpc.replace(control_period_s=ctl.period_s, cache_dir=cache_dir)
+    except ConfigError as exc:   # e.g. a period longer than the NMPC's shooting interval
+        raise ConfigError(f"{source}: control.rate_hz {ctl.rate_hz:g}: {exc}") from None
+    executor = dataclasses.replace(cfg.executor, servo=ctl.servo_plan_model())
+    return msgspec.structs.replace(cfg, nmpc=nmpc, executor=executor)
+
+
+def _reject_unknown(table: dict, cls, where: str, source: str, derived: dict[str, str] | None = None) -> None:
+    """msgspec ignores unknown keys of dataclasses: refuse them here, nested tables included."""
+    hints = typing.get_type_hints(cls)
+    for key, value in table.items():
+        if derived and key in derived:
+            raise ConfigError(f"{source}: {where}.{key} is not set here: {derived[key]}")
+        if key not in hints:
+            known = ", ".join(sorted(set(hints) - set(derived or ())))
+            raise ConfigError(f"{source}: unknown key {where}.{key} (known: {known})")
+        if isinstance(value, dict) and dataclasses.is_dataclass(hints[key]):
+            _reject_unknown(value, hints[key], f"{where}.{key}", source)
 
 
 _SERVICE_KEYS = set(MavlinkSection.__struct_fields__)

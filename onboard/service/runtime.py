@@ -16,6 +16,17 @@ from onboard.service.config import ServiceConfig, mavlink_service
 log = logging.getLogger(__name__)
 
 
+def stage_param_provider(cfg: ServiceConfig, model: VehicleModel):
+    """The NMPC's stage parameters with the config's horizon and servo model (the same model
+    the executor plans and detects contact with: ``cfg.executor.servo``)."""
+    from onboard.control.nmpc.stage_params import StageParamProvider
+
+    servo = cfg.executor.servo
+    return StageParamProvider(model, horizon_steps=cfg.nmpc.horizon_steps, dt_s=cfg.nmpc.dt_s,
+                              mode=cfg.control.stage_params, servo_sigma_s=servo.sigma_s,
+                              servo_max_rate_m_s=servo.max_rate_m_s if math.isfinite(servo.max_rate_m_s) else None)
+
+
 class Service:
     def __init__(self, cfg: ServiceConfig, *, mavlink_url=None, servo_url=None, autostart=None, log_dir=None,
                  progress=None, mission=None):
@@ -48,7 +59,6 @@ class Service:
     # ---------------------------------------------------------------- open
     def open(self) -> None:
         from onboard.control.factory import make_controller
-        from onboard.control.nmpc.stage_params import StageParamProvider
         from onboard.interface.limits import Geofence, VehicleLimits
         from onboard.mavlink.link import MavlinkLink
         from onboard.mavlink.port import AutopilotPortAdapter
@@ -58,17 +68,20 @@ class Service:
 
         cfg = self.cfg
         # Controllers first: a missing solver cache compiles here (with progress), before any link.
-        controller = make_controller(cfg.control.controller, self.model, cache_dir=cfg.control.solver_cache_dir,
-                                     progress=self.progress)
-        fallback = make_controller(cfg.control.fallback, self.model, as_fallback=True)
-        stage = StageParamProvider(self.model, mode=cfg.control.stage_params, servo_sigma_s=cfg.control.servo_sigma_s,
-                                   servo_max_rate_m_s=cfg.control.servo_max_rate_m_s)
+        # One config object: the period, the horizon and the servo model come from cfg only.
+        controller = make_controller(cfg.control.controller, self.model, nmpc_config=cfg.nmpc,
+                                     control_period_s=cfg.control.period_s, progress=self.progress)
+        fallback = make_controller(cfg.control.fallback, self.model, control_period_s=cfg.control.period_s,
+                                   as_fallback=True)
+        stage = stage_param_provider(cfg, self.model)
         if cfg.log.enabled:
             path = default_log_path(self.log_dir)
             self.flightlog = FlightLogWriter(path)
             log.info("flight log: %s", path)
         geofence = Geofence(tuple(cfg.mission.geofence_min_enu_m), tuple(cfg.mission.geofence_max_enu_m))
-        self.executor = MissionExecutor(self.model, VehicleLimits(), geofence, self._on_event, cfg.vehicle_id)
+        self.executor = MissionExecutor(self.model, VehicleLimits(), geofence, self._on_event, cfg.vehicle_id,
+                                        horizon_n=cfg.nmpc.horizon_steps, horizon_dt_s=cfg.nmpc.dt_s,
+                                        config=cfg.executor)
         self.link = MavlinkLink(self.link_cfg)
         self.link.open()
         self.link.wait_connected(self.mavlink_section.connect_timeout_s)

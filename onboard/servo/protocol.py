@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from onboard.errors import ProtocolError
+from onboard.servo.model import SERVO_MODEL
 
 PROTOCOL_VERSION = 1
 MAX_PAYLOAD = 48
@@ -250,10 +251,10 @@ class BoardConfig(Message):
 
     TYPE = MsgType.CONFIG
     FORMAT = "<HIIIHHHHH"
-    sigma_ms: int = 150
+    sigma_ms: int = SERVO_MODEL.sigma_ms            # defaults: onboard/servo/model.py (= board_config.h)
     size_min_um: int = SIZE_HARD_MIN_UM
     size_max_um: int = SIZE_HARD_MAX_UM
-    rate_max_um_s: int = 80_600
+    rate_max_um_s: int = SERVO_MODEL.max_rate_um_s
     adc_at_min: int = 102
     adc_at_max: int = 921
     pulse_neutral_us: int = 1500

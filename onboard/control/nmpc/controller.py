@@ -49,6 +49,11 @@ class NmpcController:
         self.reset()
 
     # ------------------------------------------------------------------ API
+    @property
+    def control_period_s(self) -> float:
+        """The period step() must be called at (the warm-start shift is built for it)."""
+        return self.config.control_period_s
+
     def reset(self) -> None:
         self._initialised = False
         self._degraded_steps = 0

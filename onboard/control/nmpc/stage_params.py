@@ -15,6 +15,7 @@ import numpy as np
 from onboard.errors import ConfigError
 from onboard.model import Payload, VehicleModel
 from onboard.model import layout
+from onboard.servo.model import SERVO_MODEL
 
 Mode = Literal["morph_aware", "frozen"]
 MODES = ("morph_aware", "frozen")
@@ -25,7 +26,7 @@ class StageParamProvider:
     """Fills the (N+1, N_PARAMS) stage parameters the NMPC consumes."""
 
     def __init__(self, vehicle: VehicleModel, horizon_steps: int = 20, dt_s: float = 0.05,
-                 mode: Mode = "morph_aware", servo_sigma_s: float = 0.15,
+                 mode: Mode = "morph_aware", servo_sigma_s: float = SERVO_MODEL.sigma_s,
                  servo_max_rate_m_s: float | None = None, payload: Payload | None = None):
         if mode not in MODES:
             raise ConfigError(f"stage parameter mode must be one of {MODES}, got {mode!r}")
