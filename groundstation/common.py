@@ -1,8 +1,12 @@
 """Options and helpers shared by the ``ringrotor-gs`` subcommands.
 
 ``--config FILE`` is a TOML file with ``schema_version = 1`` and optional sections ``[zenoh]``
-(onboard.comms.config.ZenohConfig), ``[limits]`` (VehicleLimits overrides) and ``[geofence]``;
-other sections are ignored, so the vehicle's own config file works too.
+(onboard.comms.config.ZenohConfig), ``[limits]`` (VehicleLimits overrides) and ``[geofence]``.
+The vehicle's own config file (recognised by its service sections, e.g. ``[mavlink]``,
+``[mission]``, ``vehicle_id``) works too: it is loaded by the vehicle's own loader
+(onboard.service.config, fully validated: a bad vehicle file is refused) and the limits and
+geofence are the ones the vehicle validates against (``mission_limits``: its ``[limits]`` with
+the facts of its vehicle model, its ``[geofence]``). Other sections are ignored.
 """
 from __future__ import annotations
 
@@ -22,6 +26,10 @@ from onboard.interface.limits import Geofence, VehicleLimits
 from onboard.interface.missionfile import load_limits, read_toml
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+# Keys only the vehicle's config has (onboard.service.config.ServiceConfig): such a file is the
+# vehicle's, read with the vehicle's loader.
+VEHICLE_KEYS = frozenset({"vehicle_id", "vehicle_model", "mavlink", "servo", "control", "mission", "log",
+                          "faults", "nmpc", "executor"})
 
 
 def positive_float(text: str) -> float:
@@ -77,7 +85,12 @@ def settings(args: argparse.Namespace) -> Settings:
     if path and doc.get("schema_version") != 1:
         raise ConfigError(f"{path}: schema_version must be 1")
     where = str(path or "defaults")
-    limits, geofence = load_limits(doc, where)
+    if VEHICLE_KEYS & set(doc):
+        from onboard.service.config import mission_limits, service_config_from_dict
+
+        limits, geofence = mission_limits(service_config_from_dict(doc, where))
+    else:
+        limits, geofence = load_limits(doc, where)
     table = doc.get("zenoh")
     zcfg = zenoh_config_from_table(
         table if table is not None else {"mode": "client", "connect": [DEFAULT_CONNECT]},

@@ -42,7 +42,8 @@ import msgspec
 
 from onboard.control.nmpc.config import NmpcConfig
 from onboard.errors import ConfigError
-from onboard.interface.missionfile import read_toml
+from onboard.interface.limits import Geofence, VehicleLimits
+from onboard.interface.missionfile import load_limits, read_toml
 from onboard.missions.config import ExecutorConfig
 from onboard.missions.planning import ServoPlanModel
 from onboard.servo.model import SERVO_MODEL
@@ -100,8 +101,6 @@ class MissionSection(_S):
     gs_loss_timeout_s: PosFloat = 3.0           # no ground-station heartbeat: finish segment, hold
     low_battery_frac: float = 0.15              # land below this remaining fraction
     state_dropout_land_s: PosFloat = 1.0        # state estimate lost longer than this: land (shorter: hold)
-    geofence_min_enu_m: tuple[float, float, float] = (-5.0, -5.0, 0.0)
-    geofence_max_enu_m: tuple[float, float, float] = (5.0, 5.0, 3.0)
 
 
 class LogSection(_S):
@@ -126,6 +125,8 @@ class ServiceConfig(_S):
     mission: MissionSection = MissionSection()
     log: LogSection = LogSection()
     faults: FaultSection = FaultSection()
+    limits: VehicleLimits = VehicleLimits()     # [limits], [geofence]: the ground station's keys and loader
+    geofence: Geofence = Geofence()             #   (onboard.interface.missionfile.load_limits)
     nmpc: NmpcConfig = NmpcConfig()             # onboard/control/nmpc/config.py (docs/nmpc.md)
     executor: ExecutorConfig = ExecutorConfig()  # onboard/missions/config.py
     zenoh: dict[str, Any] | None = None        # onboard.comms.config.ZenohConfig; None = no Zenoh
@@ -146,10 +147,16 @@ def service_config_from_dict(raw: dict, source: str = "<dict>") -> ServiceConfig
         if not isinstance(table, dict):
             raise ConfigError(f"{source}: [{key}] must be a table")
         _reject_unknown(table, cls, key, source, derived)
+    for old in ("geofence_min_enu_m", "geofence_max_enu_m"):
+        if isinstance(raw.get("mission"), dict) and old in raw["mission"]:
+            raise ConfigError(f"{source}: mission.{old} has moved to [geofence] {old.removeprefix('geofence_')} "
+                              "(the keys the ground station's mission check reads too)")
+    limits, geofence = load_limits(raw, source)   # the ground station's loader: same keys, same checks
     try:
-        cfg = msgspec.convert(raw, ServiceConfig)
+        cfg = msgspec.convert({k: v for k, v in raw.items() if k not in ("limits", "geofence")}, ServiceConfig)
     except msgspec.ValidationError as exc:
         raise ConfigError(f"{source}: {exc}") from exc
+    cfg = msgspec.structs.replace(cfg, limits=limits, geofence=geofence)
     mavlink_service(cfg, source)  # validates both halves of [mavlink]
     if cfg.zenoh is not None:
         from onboard.comms.config import zenoh_config_from_table
@@ -200,6 +207,18 @@ def _reject_unknown(table: dict, cls, where: str, source: str, derived: dict[str
             raise ConfigError(f"{source}: unknown key {where}.{key} (known: {known})")
         if isinstance(value, dict) and dataclasses.is_dataclass(hints[key]):
             _reject_unknown(value, hints[key], f"{where}.{key}", source)
+
+
+def mission_limits(cfg: ServiceConfig) -> tuple[VehicleLimits, Geofence]:
+    """What the vehicle validates missions against: ``[limits]`` with the vehicle's facts from its
+    model (the executor's ``limits_from_model``) and ``[geofence]``. The ground station's
+    ``mission check --config VEHICLE.toml`` uses exactly this."""
+    from onboard.model import VehicleModel
+
+    model = VehicleModel.from_toml(cfg.vehicle_model) if cfg.vehicle_model else VehicleModel.default()
+    from onboard.missions.planning import limits_from_model
+
+    return limits_from_model(model, cfg.limits, cfg.executor.servo), cfg.geofence
 
 
 _SERVICE_KEYS = set(MavlinkSection.__struct_fields__)

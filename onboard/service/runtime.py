@@ -59,7 +59,6 @@ class Service:
     # ---------------------------------------------------------------- open
     def open(self) -> None:
         from onboard.control.factory import make_controller
-        from onboard.interface.limits import Geofence, VehicleLimits
         from onboard.mavlink.link import MavlinkLink
         from onboard.mavlink.port import AutopilotPortAdapter
         from onboard.missions.executor import MissionExecutor, builtin_sequence
@@ -78,8 +77,7 @@ class Service:
             path = default_log_path(self.log_dir)
             self.flightlog = FlightLogWriter(path)
             log.info("flight log: %s", path)
-        geofence = Geofence(tuple(cfg.mission.geofence_min_enu_m), tuple(cfg.mission.geofence_max_enu_m))
-        self.executor = MissionExecutor(self.model, VehicleLimits(), geofence, self._on_event, cfg.vehicle_id,
+        self.executor = MissionExecutor(self.model, cfg.limits, cfg.geofence, self._on_event, cfg.vehicle_id,
                                         horizon_n=cfg.nmpc.horizon_steps, horizon_dt_s=cfg.nmpc.dt_s,
                                         config=cfg.executor)
         self.link = MavlinkLink(self.link_cfg)

@@ -186,3 +186,29 @@ def test_that_importing_the_ground_station_does_not_load_casadi():
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0 and "ok" in res.stdout, res.stderr
+
+
+def test_that_mission_check_with_the_vehicle_config_uses_the_vehicle_geofence_and_limits(tmp_path, capsys):
+    from onboard.service.config import load_service_config, mission_limits
+
+    mission = tmp_path / "far.toml"
+    mission.write_text('schema_version = 1\nmission_id = "far"\n[[steps]]\ntype = "takeoff"\naltitude_m = 1.0\n'
+                       '[[steps]]\ntype = "goto"\npos_enu_m = [3.0, 0.0, 1.0]\nspeed_m_s = 1.0\n'
+                       '[[steps]]\ntype = "land"\n')
+    example = (ROOT / "config" / "onboard.example.toml").read_text()
+    assert gs_main(["mission", "check", str(mission), "--config", str(ROOT / "config" / "onboard.example.toml")]) == 0
+    vehicle = tmp_path / "onboard.toml"
+    vehicle.write_text(example.replace("max_enu_m = [5.0, 5.0, 3.0]", "max_enu_m = [2.0, 2.0, 3.0]")
+                       + "\n[limits]\nmax_speed_m_s = 0.5\n")
+    capsys.readouterr()
+    assert gs_main(["mission", "check", str(mission), "--config", str(vehicle)]) == 1
+    out = capsys.readouterr().out
+    assert "geofence" in out and "0.5" in out, out
+    # the same limits object the vehicle's executor validates against
+    limits, fence = mission_limits(load_service_config(vehicle))
+    assert fence.max_enu_m == (2.0, 2.0, 3.0) and limits.max_speed_m_s == 0.5
+    # the old [mission] keys would be silently ignored by a reader of [geofence]: refused instead
+    old = tmp_path / "old.toml"
+    old.write_text("schema_version = 1\n[mission]\ngeofence_max_enu_m = [2.0, 2.0, 3.0]\n")
+    assert gs_main(["mission", "check", str(mission), "--config", str(old)]) == 2
+    assert "mission.geofence_max_enu_m has moved to [geofence] max_enu_m" in capsys.readouterr().err
