@@ -6,11 +6,15 @@ PY := $(VENV)/bin/python
 PYTHON ?= python3
 # Debian packages: the AVR toolchain, Arduino core and simavr for the servo firmware.
 APT_PKGS := gcc-avr avr-libc binutils-avr arduino-core-avr simavr libsimavr-dev libsimavrparts1 avrdude gcc make openssl
-STAMP := $(VENV)/.stamp-$(shell cat pyproject.toml | sha1sum | cut -c1-12)
+# uv installs the exact versions of uv.lock (what CI tested); it is bootstrapped from PyPI at a pinned version.
+UV_VERSION := 0.13.15
+UV_HOME := .cache/uv-$(UV_VERSION)
+UV := $(UV_HOME)/bin/uv
+STAMP := $(VENV)/.stamp-$(shell cat pyproject.toml uv.lock 2>/dev/null | sha1sum | cut -c1-12)
 APT_STAMP := .cache/apt-$(shell echo $(APT_PKGS) | sha1sum | cut -c1-12)
 PYTEST_ARGS ?=
 
-.PHONY: setup apt venv test demo firmware bench clean
+.PHONY: setup apt venv lock test demo firmware bench clean
 
 setup: apt venv
 
@@ -25,12 +29,17 @@ $(APT_STAMP):
 	@mkdir -p .cache && touch $@
 
 venv: $(STAMP)
-$(STAMP): pyproject.toml
-	@test -x $(PY) || { echo "[setup] creating $(VENV)"; $(PYTHON) -m venv $(VENV); }
-	@echo "[setup] installing the project and its dependencies into $(VENV)"
-	@$(PY) -m pip install -q --upgrade pip
-	@$(PY) -m pip install -q -e '.[test]'
+$(UV):
+	@echo "[setup] bootstrapping uv $(UV_VERSION) into $(UV_HOME)"
+	@$(PYTHON) -m venv $(UV_HOME) && $(UV_HOME)/bin/python -m pip install -q "uv==$(UV_VERSION)"
+$(STAMP): pyproject.toml uv.lock | $(UV)
+	@echo "[setup] installing the project and the locked dependencies (uv.lock, extra 'test') into $(VENV)"
+	@UV_PROJECT_ENVIRONMENT=$(VENV) $(UV) sync --locked --extra test --python $(PYTHON) -q
 	@rm -f $(VENV)/.stamp-* && touch $@
+
+# Re-resolve uv.lock after a change of pyproject.toml's dependencies (universal: every platform, aarch64 too).
+lock: $(UV)
+	$(UV) lock --python $(PYTHON)
 
 firmware: apt
 	$(MAKE) -C firmware_servo

@@ -23,7 +23,7 @@ COMMANDS = {
 
 
 def main(argv=None) -> int:
-    return run_cli("ringrotor-gs", COMMANDS, argv)
+    return run_cli("ringrotor-gs", COMMANDS, argv, role="gs")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ COMMANDS = {
 
 
 def main(argv=None) -> int:
-    return run_cli("ringrotor-onboard", COMMANDS, argv)
+    return run_cli("ringrotor-onboard", COMMANDS, argv, role="onboard")
 
 
 if __name__ == "__main__":

@@ -73,8 +73,19 @@ def _lazy_arguments(p: argparse.ArgumentParser, module: str) -> None:
     mod.add_arguments(p)
 
 
-def run_cli(prog: str, table: CommandTable, argv: Sequence[str] | None = None) -> int:
+def run_cli(prog: str, table: CommandTable, argv: Sequence[str] | None = None,
+            role: str | None = None) -> int:
+    """``role``: the package extra this program needs (onboard, gs, sim); a missing role is
+    one line on stderr and exit code 2 (see onboard/roles.py)."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    if role is not None:
+        from onboard.roles import RoleNotInstalled, require
+
+        try:
+            require(role, prog)
+        except RoleNotInstalled as exc:
+            print(f"{prog}: error: {exc}", file=sys.stderr)
+            return 2
     parser = _Parser(prog=prog)
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     _build(parser, table, "command")

@@ -18,7 +18,7 @@ COMMANDS = {
 
 
 def main(argv=None) -> int:
-    return run_cli("ringrotor-sim", COMMANDS, argv)
+    return run_cli("ringrotor-sim", COMMANDS, argv, role="sim")
 
 
 if __name__ == "__main__":

@@ -66,6 +66,9 @@ class ZenohConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     password_file: str | None = None  # first line is the password
     usrpwd_dictionary_file: str | None = None  # listener side: "user:password" lines
     access: AccessConfig | None = None  # None: no access control (anyone who connects may do all)
+    # A non-loopback endpoint needs tls/ + authentication + [zenoh.access]; true waives that
+    # (reported by `check`). See onboard/comms/exposure.py.
+    allow_insecure: bool = False
 
     def __post_init__(self):
         if self.lease_ms <= 0 or self.keep_alive <= 0:

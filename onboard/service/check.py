@@ -33,7 +33,15 @@ from onboard.errors import ConfigError, RingRotorError
 
 log = logging.getLogger(__name__)
 
-FIRMWARE_VERSION_FILE = Path(__file__).resolve().parents[2] / "firmware_servo" / "VERSION"
+def _firmware_version_file() -> Path:
+    """firmware_servo/VERSION of the checkout, else the copy an installed package carries
+    (pyproject's data-files: <prefix>/share/ringrotor/firmware_servo/VERSION)."""
+    here = Path(__file__).resolve().parents[2] / "firmware_servo" / "VERSION"
+    installed = Path(sys.prefix) / "share" / "ringrotor" / "firmware_servo" / "VERSION"
+    return here if here.is_file() or not installed.is_file() else installed
+
+
+FIRMWARE_VERSION_FILE = _firmware_version_file()
 GRACE_S = 1.0              # a check that overruns its own timeout by this much is reported FAIL
 MIN_FREE_DISK_MB = 200.0   # a flight log takes a few MB per minute of flight
 
@@ -261,9 +269,20 @@ def _tcp_in_use(host: str, port: int) -> bool:
     return False
 
 
+def check_exposure(t: Target) -> tuple[Verdict, str]:
+    """Secure by default (onboard/comms/exposure.py): a network endpoint off loopback needs
+    encryption, authentication and access rules (Zenoh) or signing (MAVLink UDP)."""
+    from onboard.comms.exposure import assess_service
+
+    e = assess_service(t.cfg, t.mavlink_section, t.link_cfg)
+    if e.problems:
+        return Verdict.FAIL, e.describe() + "; or set allow_insecure = true in that section"
+    return (Verdict.WARN if e.waived else Verdict.PASS), e.describe()
+
+
 CHECKS: tuple[tuple[str, Callable[[Target], tuple[Verdict, str]]], ...] = (
     ("mavlink", check_mavlink), ("servo", check_servo), ("solver", check_solver),
-    ("log_dir", check_log_dir), ("zenoh", check_zenoh),
+    ("log_dir", check_log_dir), ("zenoh", check_zenoh), ("exposure", check_exposure),
 )
 
 

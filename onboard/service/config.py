@@ -64,6 +64,7 @@ class MavlinkSection(_S):
     connect_timeout_s: PosFloat = 10.0           # wait this long for the autopilot at start
     state_timeout_s: PosFloat = 0.1              # no state estimate for this long = state dropout
     signing_key_file: str | None = None          # file holding 64 hex chars; never logged
+    allow_insecure: bool = False                 # true: a UDP url off loopback without signing is allowed
 
 
 class ServoSection(_S):

@@ -41,6 +41,12 @@ class Service:
             raw["url"] = mavlink_url
             link_cfg = link_config_from_table(raw, "--mavlink-url")
         self.link_cfg = link_cfg
+        from onboard.comms.exposure import assess_service, enforce
+
+        self.exposure = assess_service(cfg, self.mavlink_section, link_cfg)
+        enforce(self.exposure, "ringrotor-onboard")  # before any link opens or port binds
+        for text in self.exposure.waived:
+            log.warning("insecure by config (allow_insecure): %s", text)
         self.servo_url = servo_url or cfg.servo.url
         self.autostart = autostart or cfg.mission.autostart
         self.start_mission = mission

@@ -151,13 +151,21 @@ def test_that_the_attitude_feedback_is_low_passed_and_restarts_after_reset(model
 
 
 def test_that_the_lag_aware_gain_is_cheap_enough_to_recompute_every_step(model):
+    """A ratio measured in the same run (absolute times are noise on a shared 2-core machine):
+    the closed form must stay well below scipy's Riccati solve of the same problem (measured
+    ~40 us against ~0.6 ms, about 15x; the bound 4x is far from both)."""
     j = model.at(0.3).inertia_kg_m2
-    times = []
-    for _ in range(300):
-        t0 = time.perf_counter()
-        body_rate_lqr_gain(j, DT_S, motor_lag_s=LAG_S)
-        times.append(time.perf_counter() - t0)
-    assert np.median(times) < 0.2e-3       # measured ~40 us (scipy: ~0.6 ms)
+
+    def median_s(method: str) -> float:
+        times = []
+        for _ in range(200):
+            t0 = time.perf_counter()
+            body_rate_lqr_gain(j, DT_S, motor_lag_s=LAG_S, method=method)
+            times.append(time.perf_counter() - t0)
+        return float(np.median(times))
+
+    closed, reference = median_s("closed_form"), median_s("scipy")
+    assert closed * 4 < reference, (closed, reference)
 
 
 def test_that_the_lqr_gain_follows_the_current_inertia_and_is_cached(model):
