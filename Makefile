@@ -34,7 +34,7 @@ $(UV):
 	@$(PYTHON) -m venv $(UV_HOME) && $(UV_HOME)/bin/python -m pip install -q "uv==$(UV_VERSION)"
 $(STAMP): pyproject.toml uv.lock | $(UV)
 	@echo "[setup] installing the project and the locked dependencies (uv.lock, extra 'test') into $(VENV)"
-	@UV_PROJECT_ENVIRONMENT=$(VENV) $(UV) sync --locked --extra test --python $(PYTHON) -q
+	@UV_PROJECT_ENVIRONMENT=$(VENV) $(UV) sync --locked --extra test --compile-bytecode --python $(PYTHON) -q
 	@rm -f $(VENV)/.stamp-* && touch $@
 
 # Re-resolve uv.lock after a change of pyproject.toml's dependencies (universal: every platform, aarch64 too).

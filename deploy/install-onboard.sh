@@ -105,7 +105,7 @@ fi
 step "onboard role from uv.lock into $P/.venv (wheels only)"
 export UV_PROJECT_ENVIRONMENT="$P/.venv" UV_PYTHON_PREFERENCE=only-managed
 [ -n "$PYTHON" ] && export UV_PYTHON_PREFERENCE=system
-run "$UV" sync --project "$SRC" --frozen --extra onboard --no-editable --no-dev \
+run "$UV" sync --project "$SRC" --frozen --extra onboard --no-editable --no-dev --compile-bytecode \
     --no-build --python "$PY_SPEC"
 
 step "user ringrotor and its directories"

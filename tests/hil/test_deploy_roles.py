@@ -42,7 +42,7 @@ def uv(*args: str, env: dict | None = None, timeout_s: float = 300.0, cwd: Path 
 def role_venv(tmp_path: Path, extra: str) -> Path:
     """A fresh venv holding exactly the lock file's set for one role (and the project, not editable)."""
     venv = tmp_path / f"venv-{extra}"
-    uv("sync", "--frozen", "--extra", extra, "--no-editable", "--no-dev", "--no-build",
+    uv("sync", "--frozen", "--extra", extra, "--no-editable", "--no-dev", "--no-build", "--compile-bytecode",
        "--python", sys.executable, env={"UV_PROJECT_ENVIRONMENT": str(venv)}, cwd=source_copy(tmp_path))
     return venv
 
