@@ -144,6 +144,27 @@ def rotmat_from_quat(q: np.ndarray) -> np.ndarray:
     ])
 
 
+# --------------------------------------------------------------------------------------------
+# Rotation helpers: pure math, ONE home for the whole tree (onboard/ and sim/ alike: the sim has
+# its own physics but shares these identities, which are not controller knowledge).
+# tests/model/test_rotation_helpers_home.py fails when a second copy appears anywhere.
+def yaw_from_quat(q: np.ndarray) -> float:
+    """Heading (rad, about z, from x) of a [w, x, y, z] quaternion (ZYX yaw)."""
+    w, x, y, z = q
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def quat_from_yaw(yaw_rad: float) -> np.ndarray:
+    """[w, x, y, z] of a pure rotation about z."""
+    return np.array([np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2)])
+
+
+def rot_z(yaw_rad: float) -> np.ndarray:
+    """3x3 rotation about z by ``yaw_rad``."""
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 def quat_from_qtm_euler_deg(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
     """QTM's "Qualisys standard" Euler angles (degrees): roll about x, then pitch about the new y,
     then yaw about the newest z (local, rotated axes; positive by the right-hand rule), i.e.

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from onboard.frames import quat_from_yaw, yaw_from_quat  # pure math (one home); the physics here is the sim's own
 from onboard.model import GRAVITY_M_S2, Payload, VehicleModel
 from onboard.model import layout
 from onboard.model.dynamics import rk4_step_function
@@ -70,9 +71,8 @@ class PlantState:
 
 
 def yaw_only(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+    """The heading part of an attitude (level, same yaw)."""
+    return quat_from_yaw(yaw_from_quat(q))
 
 
 class Plant:

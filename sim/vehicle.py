@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from onboard.errors import ConfigError
+from onboard.frames import quat_from_yaw
 from onboard.model import VehicleModel
 from sim.autopilot.autopilot import Autopilot
 from sim.autopilot.config import SimVehicleConfig, load_config, load_faults, parse_target
@@ -36,10 +37,6 @@ from sim.world import World, load_world
 log = logging.getLogger(__name__)
 
 STATUS_SCHEMA = 1
-
-
-def _yaw_quat(yaw_rad: float) -> np.ndarray:
-    return np.array([math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)])
 
 
 def _tilt_rad(q: np.ndarray) -> float:
@@ -98,7 +95,7 @@ class SimVehicle:
         self.plant = Plant(self.model, PlantConfig(dt_s=self.dt_s), size_source=size_source,
                            initial_size_m=c.sim.initial_size_m, initial_pos_enu_m=c.sim.initial_pos_enu_m)
         x = self.plant.x.copy()
-        x[6:10] = _yaw_quat(c.sim.initial_yaw_enu_rad)
+        x[6:10] = quat_from_yaw(c.sim.initial_yaw_enu_rad)
         self.plant.x = x
         if c.world.file:
             self.world = World(load_world(c.world.file), self.model)

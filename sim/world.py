@@ -30,6 +30,7 @@ import msgspec
 import numpy as np
 
 from onboard.errors import ConfigError
+from onboard.frames import rot_z, rotmat_from_quat  # pure math (one home); the physics here is the sim's own
 from onboard.interface.catalogue import PayloadObject, default_catalogue, shape_inertia
 from onboard.interface.missionfile import read_toml
 from onboard.model import GRAVITY_M_S2, Payload, VehicleModel
@@ -137,16 +138,6 @@ class Obb:
     half: np.ndarray       # (3,) half extents
 
 
-def quat_to_rot(q) -> np.ndarray:
-    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
-def _rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def obb_overlap(a: Obb, b: Obb) -> bool:
@@ -300,7 +291,7 @@ class WorldObject:
     released_t_s: float | None = None
 
     def obb(self) -> Obb:
-        return Obb(self.pos_enu_m.copy(), _rot_z(self.yaw_rad), np.asarray(self.dims_m) / 2)
+        return Obb(self.pos_enu_m.copy(), rot_z(self.yaw_rad), np.asarray(self.dims_m) / 2)
 
 
 def _make_object(cfg: ObjectConfig, catalogue: dict[str, PayloadObject]) -> WorldObject:
@@ -402,7 +393,7 @@ class World:
     # ------------------------------------------------------------------ step
     def step(self, plant: Plant) -> None:
         s = plant.state()
-        rot = quat_to_rot(s.quat_wxyz)
+        rot = rotmat_from_quat(s.quat_wxyz)
         self._objects_step(plant, s, rot)
         self._sync_obstruction(plant)
         rim = rim_boxes(s.pos_enu_m, rot, s.size_m, self.rim_width_m, self.config.vehicle)
@@ -457,7 +448,7 @@ class World:
                 if o.pos_enu_m[2] <= rest_z:
                     o.pos_enu_m[2], o.vel_enu_m_s, o.state = rest_z, np.zeros(3), "resting"
                 continue
-            rel = _rot_z(yaw).T @ (o.pos_enu_m - s.pos_enu_m)
+            rel = rot_z(yaw).T @ (o.pos_enu_m - s.pos_enu_m)
             rel_yaw = o.yaw_rad - yaw
             h = -rel[2] + self.config.vehicle.z_centre_m   # ring plane height above the object's COG
             in_plane = abs(h) <= o.dims_m[2] / 2 - 0.01
@@ -472,7 +463,7 @@ class World:
                 elif np.any(margins < 0):
                     # the rim pushes the object toward the ring's centre
                     rel[:2] -= np.sign(rel[:2]) * np.maximum(-margins, 0.0)
-                    o.pos_enu_m = s.pos_enu_m + _rot_z(yaw) @ rel
+                    o.pos_enu_m = s.pos_enu_m + rot_z(yaw) @ rel
 
     def _capture(self, o: WorldObject, plant: Plant, s, rel, rel_yaw: float, ex: float, ey: float) -> None:
         """The opening closed on the object (pushed to the centre of the contact axis): it is
@@ -485,7 +476,7 @@ class World:
         else:
             off[1] = 0.0
             off[0] = float(np.clip(off[0], -(half_open_after - ex / 2), half_open_after - ex / 2))
-        r = _rot_z(rel_yaw)
+        r = rot_z(rel_yaw)
         inertia = r @ np.diag(o.inertia_kg_m2) @ r.T
         o.state, o.offset_body_m, o.rel_yaw_rad = "held", off, rel_yaw
         o.contact_size_m = max(ex, ey) + 2 * self.rim_width_m

@@ -29,6 +29,7 @@ from onboard.control.trajectories.segments import Goto as GotoPath
 from onboard.control.trajectories.segments import Hold as HoldPath
 from onboard.control.trajectories.size_profiles import ConstantSize
 from onboard.control.trajectories.template import Trajectory
+from onboard.frames import rot_z, yaw_from_quat
 from onboard.interface.catalogue import PayloadObject, default_catalogue, shape_inertia
 from onboard.interface.limits import Geofence, VehicleLimits
 from onboard.interface.schemas import (
@@ -101,16 +102,6 @@ class _Object:
 
 class _MissionFailed(Exception):
     pass
-
-
-def _yaw_of(q) -> float:
-    w, x, y, z = q
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def _rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _plain(obj):
@@ -223,7 +214,7 @@ class MissionExecutor:
                 size0 = next((float(v) for v in (snap.size_target_m, snap.size_m) if math.isfinite(v)),
                              self.model.size_max_m)
                 size0 = min(max(size0, self.model.size_min_m), self.model.size_max_m)
-                self._anchor = _Anchor(np.asarray(snap.pos_enu_m, float).copy(), _yaw_of(snap.quat_wxyz),
+                self._anchor = _Anchor(np.asarray(snap.pos_enu_m, float).copy(), yaw_from_quat(snap.quat_wxyz),
                                        size0, grounded=bool(snap.on_ground))
                 self._seg = self._idle_segment()
             if self._estopped and snap.on_ground:
@@ -730,7 +721,7 @@ class MissionExecutor:
         self._anchor.size_m = squeeze  # keep squeezing: L_ref stays below the contact size
         # 4. the object is held: the model's payload changes at once (known) or when estimated
         snap = self._snap
-        rel_body = _rot_z(_yaw_of(snap.quat_wxyz)).T @ (o - np.asarray(snap.pos_enu_m, float))
+        rel_body = rot_z(yaw_from_quat(snap.quat_wxyz)).T @ (o - np.asarray(snap.pos_enu_m, float))
         if obj.dims_m[0] >= obj.dims_m[1]:  # the ring centres the object along the squeezed axis
             rel_body[0] = 0.0
         else:
@@ -799,7 +790,7 @@ class MissionExecutor:
         return False
 
     def _body_inertia(self, principal, snap: VehicleSnapshot) -> np.ndarray:
-        r = _rot_z(-_yaw_of(snap.quat_wxyz))  # object axes = world axes (yaw 0), into body axes
+        r = rot_z(-yaw_from_quat(snap.quat_wxyz))  # object axes = world axes (yaw 0), into body axes
         return r @ np.diag(principal) @ r.T
 
     def _set_payload(self, payload: Payload | None, contact_size_m: float | None) -> None:

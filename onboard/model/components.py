@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from onboard.frames import rot_z  # noqa: F401 - re-exported for onboard.model.vehicle
+
 
 def skew(r: np.ndarray) -> np.ndarray:
     """[r]x, so that skew(a) @ b == cross(a, b)."""
@@ -31,11 +33,6 @@ def cylinder_inertia(mass_kg: float, radius_m: float, height_m: float) -> np.nda
     """Solid cylinder with its axis along body z (eq. 3, motors)."""
     a = (3 * radius_m**2 + height_m**2) / 12.0
     return mass_kg * np.diag([a, a, radius_m**2 / 2.0])
-
-
-def rot_z(theta_rad: float) -> np.ndarray:
-    c, s = np.cos(theta_rad), np.sin(theta_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True)

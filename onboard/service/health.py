@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from onboard.frames import rotmat_from_quat
 from onboard.model import layout
 from onboard.model.allocation import allocation_matrix
 
@@ -24,15 +25,6 @@ class MotorReport:
     deficit_frac: float        # estimated missing thrust / commanded thrust
     deficit_n: float
     margin_n: float            # remaining headroom of that rotor below its upper limit
-
-
-def _rot(q) -> np.ndarray:
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 class MotorHealthMonitor:
@@ -58,7 +50,7 @@ class MotorHealthMonitor:
             return None
         motor_xy = params_row[layout.SL_MOTOR_XY].reshape(4, 2)
         h = allocation_matrix(motor_xy, params_row[layout.SL_COG], self.kappa_m, self.spin_ccw)
-        f_body_z = float((_rot(quat_wxyz).T @ obs.force_enu_n)[2])
+        f_body_z = float((rotmat_from_quat(quat_wxyz).T @ obs.force_enu_n)[2])
         wrench = np.concatenate([[f_body_z], obs.torque_flu_nm]) * self._weights
         cols = h * self._weights[:, None]
         deficit = -(cols.T @ wrench) / np.sum(cols * cols, axis=0)          # per single-rotor hypothesis

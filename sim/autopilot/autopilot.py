@@ -22,11 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from onboard.frames import yaw_from_quat
 from onboard.mavlink.px4 import FlightMode, LandedState
 from onboard.model import VehicleModel
 from onboard.model.allocation import motor_command_to_thrust
 from sim.autopilot.config import SimVehicleConfig
-from sim.autopilot.control import Cascade, yaw_of
+from sim.autopilot.control import Cascade
 from sim.autopilot.estimate import Estimate
 
 log = logging.getLogger(__name__)
@@ -103,7 +104,7 @@ class Autopilot:
         self.cascade.reset()
         if est is not None:
             self._target_enu_m = est.pos_enu_m.copy()
-            self._target_yaw_rad = yaw_of(est.quat_wxyz)
+            self._target_yaw_rad = yaw_from_quat(est.quat_wxyz)
         if mode == FlightMode.AUTO_TAKEOFF and est is not None:
             self._target_enu_m[2] = est.pos_enu_m[2]
         self._failsafe_since_s = None   # the failsafe path sets it again after switching

@@ -11,7 +11,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from onboard.frames import quat_multiply
+from onboard.frames import quat_from_rotmat, quat_multiply, rotmat_from_quat
 from onboard.model import GRAVITY_M_S2, VehicleModel, VehicleParams
 from onboard.model.allocation import wrench_to_thrusts
 from sim.autopilot.config import ControlGains
@@ -23,39 +23,6 @@ _POS_INTEGRAL_LIMIT = np.array([0.5, 0.5, 3.0])
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
     return np.array([q[0], -q[1], -q[2], -q[3]])
-
-
-def quat_to_rot(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def rot_to_quat(r: np.ndarray) -> np.ndarray:
-    """Rotation matrix → [w, x, y, z] with w ≥ 0 (Shepperd)."""
-    tr = r[0, 0] + r[1, 1] + r[2, 2]
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s])
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        q = np.array([(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s])
-    elif r[1, 1] > r[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-        q = np.array([(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s])
-    else:
-        s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-        q = np.array([(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s])
-    q /= math.sqrt(float(q @ q))
-    return -q if q[0] < 0 else q
-
-
-def yaw_of(q: np.ndarray) -> float:
-    w, x, y, z = q
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
@@ -132,6 +99,6 @@ class Cascade:
         x_c = np.array([math.cos(yaw_ref_rad), math.sin(yaw_ref_rad), 0.0])
         y_b = _cross(z_b, x_c)
         y_b /= math.sqrt(float(y_b @ y_b))
-        q_des = rot_to_quat(np.column_stack([_cross(y_b, z_b), y_b, z_b]))
-        thrust_n = float(force @ quat_to_rot(q)[:, 2])
+        q_des = quat_from_rotmat(np.column_stack([_cross(y_b, z_b), y_b, z_b]))
+        thrust_n = float(force @ rotmat_from_quat(q)[:, 2])
         return self.attitude(q_des, q, rate_flu, max(thrust_n, 0.0), size_m, dt_s)

@@ -29,7 +29,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.frames import (
     enu_to_ned_vec, flu_to_frd_vec, frd_to_flu_vec, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu,
-    world_to_body_vec, yaw_enu_to_ned_rad,
+    world_to_body_vec, yaw_enu_to_ned_rad, yaw_from_quat,
 )
 from onboard.mavlink.wire import finite
 from onboard.mavlink.px4 import (
@@ -38,7 +38,6 @@ from onboard.mavlink.px4 import (
 from onboard.model.allocation import thrust_to_motor_command
 from sim.autopilot.autopilot import Autopilot, OffboardSetpoint, Result, SetpointKind
 from sim.autopilot.config import STREAMABLE, SimVehicleConfig
-from sim.autopilot.control import yaw_of
 from sim.autopilot.endpoint import UdpEndpoint
 from sim.autopilot.estimate import Estimate
 from sim.battery import Battery
@@ -346,7 +345,7 @@ class MavlinkServer:
         if name == "GLOBAL_POSITION_INT":
             lat, lon, alt = self._geodetic(est.pos_enu_m)
             v_cm = np.round(enu_to_ned_vec(est.vel_enu_m_s) * 100).astype(int)
-            hdg = int(round(math.degrees(yaw_enu_to_ned_rad(yaw_of(est.quat_wxyz))) % 360 * 100)) % 36000
+            hdg = int(round(math.degrees(yaw_enu_to_ned_rad(yaw_from_quat(est.quat_wxyz))) % 360 * 100)) % 36000
             rel = int(round((est.pos_enu_m[2] - self.ap.home_enu_m[2]) * 1000))
             return [enc.global_position_int_encode(t_ms, lat, lon, alt, rel, *v_cm, hdg)]
         if name == "HOME_POSITION":

@@ -19,6 +19,7 @@ import numpy as np
 from onboard.control.base import ControllerStatus, ControlOutput, ReferenceWindow
 from onboard.control.trajectories.flatness import body_axes, inertia_matrices
 from onboard.errors import ConfigError
+from onboard.frames import rotmat_from_quat
 from onboard.model import layout
 from onboard.model.allocation import allocation_matrix, wrench_to_thrusts
 from onboard.model.vehicle import GRAVITY_M_S2, VehicleModel
@@ -27,16 +28,6 @@ _E = layout.IDX
 _MIN_THRUST_FRACTION = 0.2   # never ask for less than 20 % of the weight along z (no free fall)
 _MAX_INTEGRATION_STEP_S = 0.1   # a longer gap between steps integrates only this long
 FALLBACK_K_I_1_S3 = 0.8      # s³ + 2.2 s² + 2 s + 0.8: poles −1, −0.6 ± 0.66j (ζ 0.67)
-
-
-def quat_to_rot(q: np.ndarray) -> np.ndarray:
-    """3x3 rotation (body → world) of a [w, x, y, z] quaternion (normalised here)."""
-    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def hat(v: np.ndarray) -> np.ndarray:
@@ -115,7 +106,7 @@ class OuterLoopResult:
 def position_loop(state: np.ndarray, ref: ReferenceWindow, row: StageRow, gains: PositionGains,
                   integral_m_s2: np.ndarray | None = None) -> OuterLoopResult:
     pos, vel, quat, _ = state[0:3], state[3:6], state[6:10], state[10:13]
-    rot = quat_to_rot(quat)
+    rot = rotmat_from_quat(quat)
     a_cmd = ref.acc_enu_m_s2[0] - gains.k_p_1_s2 * (pos - ref.pos_enu_m[0]) - gains.k_v_1_s * (vel - ref.vel_enu_m_s[0])
     if integral_m_s2 is not None:
         a_cmd = a_cmd - integral_m_s2

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from onboard.control.base import ReferenceWindow
+from onboard.frames import quat_from_yaw
 from onboard.model import GRAVITY_M_S2, VehicleModel
 
 
@@ -13,7 +14,7 @@ def hover_window(vehicle: VehicleModel, pos_enu_m, size_m: float, horizon_steps:
     n1 = horizon_steps + 1
     params = vehicle.at(size_m)
     thrusts = np.linalg.solve(params.allocation, [params.mass_kg * GRAVITY_M_S2, 0.0, 0.0, 0.0])
-    quat = np.array([np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2)])
+    quat = quat_from_yaw(yaw_rad)
     zeros = np.zeros((n1, 3))
     return ReferenceWindow(
         dt_s=dt_s, pos_enu_m=np.tile(np.asarray(pos_enu_m, dtype=float), (n1, 1)), vel_enu_m_s=zeros.copy(),
