@@ -39,10 +39,10 @@ def uv(*args: str, env: dict | None = None, timeout_s: float = 300.0, cwd: Path 
     return proc
 
 
-def role_venv(tmp_path: Path, extra: str) -> Path:
+def role_venv(tmp_path: Path, extra: str) -> Path:  # the gs role; the onboard one comes from the install script
     """A fresh venv holding exactly the lock file's set for one role (and the project, not editable)."""
     venv = tmp_path / f"venv-{extra}"
-    uv("sync", "--frozen", "--extra", extra, "--no-editable", "--no-dev", "--no-build", "--compile-bytecode",
+    uv("sync", "--frozen", "--extra", extra, "--no-editable", "--no-dev", "--no-build",
        "--python", sys.executable, env={"UV_PROJECT_ENVIRONMENT": str(venv)}, cwd=source_copy(tmp_path))
     return venv
 
@@ -86,37 +86,6 @@ def test_that_the_onboard_role_resolves_to_binary_wheels_for_a_jetson(tmp_path):
 
 
 @needs_uv
-def test_that_the_onboard_role_installs_alone_and_passes_its_preflight_against_the_hil_sim(
-        tmp_path, sim_vehicle):
-    venv = role_venv(tmp_path, "onboard")
-    have = installed(venv)
-    assert {"casadi", "pymavlink", "ringrotor"} <= have
-    assert not have & set(HEAVY_ONBOARD_MUST_NOT_HAVE), sorted(have & set(HEAVY_ONBOARD_MUST_NOT_HAVE))
-
-    model = run_in(venv, "ringrotor-onboard", "model", "--size", "0.349", "--json")
-    assert model.returncode == 0, model.stderr
-    assert abs(json.loads(model.stdout)["mass_kg"] - 1.665) < 0.05
-
-    wrong = run_in(venv, "ringrotor-sim", "vehicle")
-    assert wrong.returncode == 2
-    assert wrong.stderr.count("\n") == 1 and "'sim' role" in wrong.stderr and "pip install '.[sim]'" in wrong.stderr
-
-    sim = sim_vehicle({"sim": {"servo_board": "auto"}})
-    pty = sim.wait_status(lambda s: s.get("servo_pty"), 20.0, "the servo board pty")["servo_pty"]
-    cfg = tmp_path / "onboard.toml"
-    cfg.write_text(to_toml({
-        "schema_version": 1, "vehicle_id": "rr-role", "mavlink": {"url": sim.onboard_url},
-        "servo": {"url": pty}, "log": {"dir": str(tmp_path / "logs")},
-        "control": {"controller": "lqr"},   # the NMPC cache is the solver test's business
-        "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_tcp_port()}"], "connect": []}}))
-    check = run_in(venv, "ringrotor-onboard", "check", "--config", str(cfg), "--json")
-    report = json.loads(check.stdout)
-    results = {c["name"]: c["result"] for c in report["checks"]}
-    assert check.returncode == 0, report
-    assert results["mavlink"] == "PASS" and results["servo"] == "PASS" and results["exposure"] == "PASS", report
-
-
-@needs_uv
 def test_that_the_ground_station_role_installs_alone_without_casadi_or_a_compiler(tmp_path):
     venv = role_venv(tmp_path, "gs")            # --no-build: wheels only, no compiler involved
     have = installed(venv)
@@ -157,27 +126,36 @@ def test_that_the_jetson_install_dry_run_prints_every_step_and_changes_nothing(t
     assert bad.returncode == 2 and "absolute" in bad.stderr
 
 
-@needs_uv
-def test_that_the_jetson_install_is_idempotent_and_leaves_a_working_onboard_role(tmp_path):
-    """A real run into a staging root (no user, no systemctl): the second run changes nothing."""
-    root = tmp_path / "root"
+@pytest.fixture(scope="module")
+def staged_install(tmp_path_factory):
+    """deploy/install-onboard.sh run for real into a staging root (no user, no systemctl): the
+    onboard role alone, from the lock file, in a fresh venv, as on the Jetson."""
+    if UV is None:
+        pytest.skip("uv is installed by the test extra")
+    tmp = tmp_path_factory.mktemp("install")
+    root = tmp / "root"
     cache = root / "var/lib/ringrotor/cache/nmpc"
     default_cache = Path(os.environ.get("RINGROTOR_CACHE_DIR", Path.home() / ".cache/ringrotor")) / "nmpc"
     if default_cache.is_dir():      # the machine's solver cache (same problem, same casadi): no rebuild here
         shutil.copytree(default_cache, cache)
     env = {**os.environ, "PATH": f"{Path(UV).parent}:{os.environ['PATH']}"}
-    script = source_copy(tmp_path) / "deploy" / "install-onboard.sh"
+    script = source_copy(tmp) / "deploy" / "install-onboard.sh"
     argv = ["bash", str(script), "--root", str(root), "--python", sys.executable]
-    first = subprocess.run(argv, capture_output=True, text=True, timeout=600, env=env)
+    first = subprocess.run(argv, capture_output=True, text=True, timeout=900, env=env)
     assert first.returncode == 0, first.stdout + first.stderr
+    return root, argv, env, first
+
+
+def test_that_the_jetson_install_is_idempotent(staged_install):
+    root, argv, env, first = staged_install
     venv = root / "opt/ringrotor/.venv"
     assert (root / "etc/ringrotor/onboard.toml").read_text() == (REPO_ROOT / "deploy/onboard.toml").read_text()
     version = run_in(venv, "python", "-c", "from onboard.service.check import expected_firmware as e; "
                      "import types; print(e(types.SimpleNamespace(servo=types.SimpleNamespace(expected_firmware=None)))[0])")
     assert version.stdout.strip() == (REPO_ROOT / "firmware_servo/VERSION").read_text().strip(), version.stderr
     assert (root / "etc/systemd/system/ringrotor-onboard.service").is_file()
+    cache = root / "var/lib/ringrotor/cache/nmpc"
     assert list(cache.glob("ringrotor_nmpc_*.so")), "the NMPC solver is not in the installed cache"
-    assert not installed(venv) & set(HEAVY_ONBOARD_MUST_NOT_HAVE)
     (root / "etc/ringrotor/onboard.toml").write_text((REPO_ROOT / "deploy/onboard.toml").read_text() + "# edited\n")
 
     second = subprocess.run(argv, capture_output=True, text=True, timeout=600, env=env)
@@ -186,6 +164,36 @@ def test_that_the_jetson_install_is_idempotent_and_leaves_a_working_onboard_role
     assert (root / "etc/ringrotor/onboard.toml").read_text().endswith("# edited\n")
     assert second.stdout.count("= unchanged:") >= 5, second.stdout
     assert "install -D" not in second.stdout and "already in the cache" in second.stdout + second.stderr
+
+
+def test_that_the_onboard_role_installs_alone_and_passes_its_preflight_against_the_hil_sim(
+        staged_install, tmp_path, sim_vehicle):
+    venv = staged_install[0] / "opt/ringrotor/.venv"
+    have = installed(venv)
+    assert {"casadi", "pymavlink", "ringrotor"} <= have
+    assert not have & set(HEAVY_ONBOARD_MUST_NOT_HAVE), sorted(have & set(HEAVY_ONBOARD_MUST_NOT_HAVE))
+
+    model = run_in(venv, "ringrotor-onboard", "model", "--size", "0.349", "--json")
+    assert model.returncode == 0, model.stderr
+    assert abs(json.loads(model.stdout)["mass_kg"] - 1.665) < 0.05
+
+    wrong = run_in(venv, "ringrotor-sim", "vehicle")
+    assert wrong.returncode == 2
+    assert wrong.stderr.count("\n") == 1 and "'sim' role" in wrong.stderr and "pip install '.[sim]'" in wrong.stderr
+
+    sim = sim_vehicle({"sim": {"servo_board": "auto"}})
+    pty = sim.wait_status(lambda s: s.get("servo_pty"), 20.0, "the servo board pty")["servo_pty"]
+    cfg = tmp_path / "onboard.toml"
+    cfg.write_text(to_toml({
+        "schema_version": 1, "vehicle_id": "rr-role", "mavlink": {"url": sim.onboard_url},
+        "servo": {"url": pty}, "log": {"dir": str(tmp_path / "logs")},
+        "control": {"controller": "lqr"},   # the NMPC cache is the solver test's business
+        "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_tcp_port()}"], "connect": []}}))
+    check = run_in(venv, "ringrotor-onboard", "check", "--config", str(cfg), "--json")
+    report = json.loads(check.stdout)
+    results = {c["name"]: c["result"] for c in report["checks"]}
+    assert check.returncode == 0, report
+    assert results["mavlink"] == "PASS" and results["servo"] == "PASS" and results["exposure"] == "PASS", report
 
 
 def test_that_the_service_refuses_a_plaintext_lan_listener_unless_allowed(tmp_path, sim_vehicle):
