@@ -3,6 +3,8 @@
 #   make host         host shared library, C unit tests (ASan/UBSan), simavr host program
 #   make check        run the C unit tests
 #   make upload PORT=/dev/ttyUSB0 [BAUD=57600 for the old bootloader]
+#   make upload HEX_FILE=servo_fw-X.Y.Z.hex   flash a built/released .hex: needs avrdude only
+#                                              (e.g. on the Jetson, no AVR toolchain)
 # Everything goes to build/; the version string comes from VERSION only.
 VERSION := $(shell cat VERSION)
 BUILD := build
@@ -80,8 +82,11 @@ $(SIMAVR_HOST): $(SIMAVR_SRC) Makefile
 	gcc -std=gnu11 -Wall -Wextra -O2 -I/usr/include/simavr -I/usr/include/simavr/parts $< \
 	  -lsimavr -lpthread -lutil -o $@
 
-upload: $(HEX)
-	avrdude -p $(MCU) -c arduino -P $(PORT) -b $(BAUD) -D -U flash:w:$(HEX):i
+HEX_FILE ?=
+upload: $(if $(HEX_FILE),,$(HEX))
+	@command -v avrdude >/dev/null || { echo "upload: avrdude not found (apt-get install avrdude)" >&2; exit 2; }
+	@test -f "$(or $(HEX_FILE),$(HEX))" || { echo "upload: no such file $(or $(HEX_FILE),$(HEX))" >&2; exit 2; }
+	avrdude -p $(MCU) -c arduino -P $(PORT) -b $(BAUD) -D -U flash:w:$(or $(HEX_FILE),$(HEX)):i
 
 clean:
 	rm -rf $(BUILD)

@@ -229,3 +229,14 @@ def test_that_the_service_refuses_a_plaintext_lan_listener_unless_allowed(tmp_pa
         finally:
             proc.terminate()
             proc.wait(timeout=15)
+
+
+def test_that_flashing_a_released_hex_needs_avrdude_only(tmp_path):
+    """`make -C firmware_servo upload HEX_FILE=...` on the Jetson: no AVR compiler in the recipe."""
+    hex_file = tmp_path / "servo_fw-1.0.0.hex"
+    hex_file.write_text(":00000001FF\n")
+    plan = subprocess.run(["make", "-n", "-C", str(REPO_ROOT / "firmware_servo"), "upload",
+                           f"HEX_FILE={hex_file}", "PORT=/dev/ttyUSB9"], capture_output=True, text=True, timeout=30)
+    assert plan.returncode == 0, plan.stderr
+    assert "avr-gcc" not in plan.stdout and "avr-objcopy" not in plan.stdout
+    assert f"avrdude -p atmega328p -c arduino -P /dev/ttyUSB9 -b 115200 -D -U flash:w:{hex_file}:i" in plan.stdout
