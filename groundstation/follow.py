@@ -57,6 +57,16 @@ def send_and_follow(gs: GroundStation, vehicle_id: str, mission: Mission, *, tim
         return Outcome(EventKind.MISSION_REJECTED, reply, "; ".join(reply.reasons))
     if finish_timeout_s is None:
         return Outcome(EventKind.MISSION_ACCEPTED, reply)
+    return follow(inbox.get, mission, reply, finish_timeout_s, on_status=on_status, on_event=on_event)
+
+
+def follow(get: Callable[..., object], mission: Mission, reply: MissionReply, finish_timeout_s: float, *,
+           on_status: Callable[[MissionStatus], None] = lambda s: None,
+           on_event: Callable[[Event], None] = lambda e: None) -> Outcome:
+    """Follow an accepted ``mission`` to its end. ``get(timeout=s)`` returns the next Event or
+    Telemetry the caller's subscriptions received (``queue.Queue.get``; raises ``queue.Empty``).
+    The end is seen in an event or, if that was lost, in telemetry; :class:`LinkTimeout` after
+    ``finish_timeout_s``. The ground station's one follower: the CLI and the benches use it."""
     deadline = time.monotonic() + finish_timeout_s
     while True:
         remaining = deadline - time.monotonic()
@@ -64,7 +74,7 @@ def send_and_follow(gs: GroundStation, vehicle_id: str, mission: Mission, *, tim
             raise LinkTimeout(f"mission {mission.mission_id!r} did not end within "
                               f"{finish_timeout_s:g} s")
         try:
-            item = inbox.get(timeout=min(remaining, 0.5))
+            item = get(timeout=min(remaining, 0.5))
         except queue.Empty:
             continue
         if isinstance(item, Event):

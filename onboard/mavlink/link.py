@@ -36,6 +36,7 @@ from onboard.frames import (
 from onboard.mavlink.config import MavlinkLinkConfig
 from onboard.mavlink.signing import SigningMAVLink
 from onboard.mavlink.wire import DatagramTooLarge, bad_kind, finite, parse_datagram
+from onboard.service.ports import StateEstimate  # the one state type (a leaf module: types and protocols)
 from onboard.mavlink.px4 import (
     KILL_MAGIC, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED, FlightMode, LandedState,
 )
@@ -61,23 +62,6 @@ class CommandRejected(ProtocolError):
         self.command, self.result = command, result
         name = mavlink2.enums["MAV_RESULT"][result].name if result in mavlink2.enums["MAV_RESULT"] else result
         super().__init__(f"command {command} rejected by the autopilot: {name}")
-
-
-@dataclass(frozen=True)
-class VehicleStateEstimate:
-    """The autopilot's state estimate, in the project's frames."""
-
-    t_rx_s: float               # time.monotonic() at reception
-    t_autopilot_s: float        # the autopilot's timestamp (boot time)
-    pos_enu_m: np.ndarray
-    vel_enu_m_s: np.ndarray
-    quat_wxyz: np.ndarray       # body FLU → world ENU
-    rate_flu_rad_s: np.ndarray
-    source: str                 # "odometry" or "local_position"
-
-    def vector(self) -> np.ndarray:
-        """(13,) [pos, vel, quat, rate] as the controllers take it."""
-        return np.concatenate([self.pos_enu_m, self.vel_enu_m_s, self.quat_wxyz, self.rate_flu_rad_s])
 
 
 @dataclass(frozen=True)
@@ -139,7 +123,7 @@ def _open_connection(cfg: MavlinkLinkConfig):
 class MavlinkLink:
     """Use as a context manager, or call :meth:`open` and :meth:`close`."""
 
-    def __init__(self, config: MavlinkLinkConfig, on_state: Callable[[VehicleStateEstimate], None] | None = None):
+    def __init__(self, config: MavlinkLinkConfig, on_state: Callable[[StateEstimate], None] | None = None):
         self.config = config
         self._on_state = on_state           # called from the reader thread: must not block
         self._state = MavlinkLinkState.CLOSED
@@ -150,7 +134,7 @@ class MavlinkLink:
         self._thread: threading.Thread | None = None
         self._pending: dict[int, _Pending] = {}
         self._pending_lock = threading.Lock()
-        self._estimate: VehicleStateEstimate | None = None
+        self._estimate: StateEstimate | None = None
         self._status = AutopilotStatus()
         self._lpn = None
         self._att = None
@@ -213,7 +197,7 @@ class MavlinkLink:
         if not self._connected.wait(timeout_s):
             raise LinkTimeout(f"no autopilot heartbeat on {self.config.url} within {timeout_s:.1f} s")
 
-    def state_estimate(self) -> VehicleStateEstimate | None:
+    def state_estimate(self) -> StateEstimate | None:
         """The newest state estimate (None before the first)."""
         return self._estimate
 
@@ -484,9 +468,10 @@ class MavlinkLink:
             self._stats.rejected_values += 1
             return
         self._last_odometry_rx_s = now
-        self._publish(VehicleStateEstimate(
-            now, msg.time_usec * 1e-6, ned_to_enu_vec([msg.x, msg.y, msg.z]), ned_to_enu_vec(vel),
-            quat, frd_to_flu_vec([msg.rollspeed, msg.pitchspeed, msg.yawspeed]), "odometry"))
+        self._publish(StateEstimate(
+            now, ned_to_enu_vec([msg.x, msg.y, msg.z]), ned_to_enu_vec(vel), quat,
+            frd_to_flu_vec([msg.rollspeed, msg.pitchspeed, msg.yawspeed]),
+            t_autopilot_s=msg.time_usec * 1e-6, source="odometry"))
 
     def _on_local_position_ned(self, msg, now: float) -> None:
         if not finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
@@ -512,12 +497,12 @@ class MavlinkLink:
             self._stats.rejected_values += 1
             self._att = None
             return
-        self._publish(VehicleStateEstimate(
-            now, max(lpn.time_boot_ms, att.time_boot_ms) * 1e-3, ned_to_enu_vec([lpn.x, lpn.y, lpn.z]),
-            ned_to_enu_vec([lpn.vx, lpn.vy, lpn.vz]), quat,
-            frd_to_flu_vec([att.rollspeed, att.pitchspeed, att.yawspeed]), "local_position"))
+        self._publish(StateEstimate(
+            now, ned_to_enu_vec([lpn.x, lpn.y, lpn.z]), ned_to_enu_vec([lpn.vx, lpn.vy, lpn.vz]), quat,
+            frd_to_flu_vec([att.rollspeed, att.pitchspeed, att.yawspeed]),
+            t_autopilot_s=max(lpn.time_boot_ms, att.time_boot_ms) * 1e-3, source="local_position"))
 
-    def _publish(self, est: VehicleStateEstimate) -> None:
+    def _publish(self, est: StateEstimate) -> None:
         cur = self._estimate
         if cur is not None and cur.t_autopilot_s - _RESTART_JUMP_S < est.t_autopilot_s <= cur.t_autopilot_s:
             self._stats.stale_states += 1   # reordered on the way: never go back in time

@@ -16,10 +16,7 @@ class AutopilotPortAdapter:
         self.link = link
 
     def latest_state(self) -> StateEstimate | None:
-        est = self.link.state_estimate()
-        if est is None:
-            return None
-        return StateEstimate(est.t_rx_s, est.pos_enu_m, est.vel_enu_m_s, est.quat_wxyz, est.rate_flu_rad_s)
+        return self.link.state_estimate()
 
     def is_armed(self) -> bool:
         return self.link.autopilot_status().armed

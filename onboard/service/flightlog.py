@@ -14,6 +14,7 @@ import logging
 import queue
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -227,27 +228,30 @@ class FlightLog:
         return self.topics.get(topic) or Topic(topic)
 
 
-def read_flight_log(path: str | Path) -> FlightLog:
-    """Every message of a flight log, per topic, in file order. Tolerates a truncated tail."""
+def read_flight_log(path: str | Path, topics: Iterable[str] | None = None) -> FlightLog:
+    """Every message of a flight log, per topic, in file order. Tolerates a truncated tail.
+    ``topics``: decode only these (a soak's log is big); the others stay empty."""
     from mcap.records import Channel, Footer, Message
     from mcap.stream_reader import StreamReader
 
     path = Path(path)
+    wanted = None if topics is None else set(topics)
     channels: dict[int, str] = {}
-    topics: dict[str, Topic] = {}
+    found: dict[str, Topic] = {} if wanted is None else {t: Topic(t) for t in wanted}
     complete = False
     with open(path, "rb") as f:
         try:
             for record in StreamReader(f, record_size_limit=256 * 2**20).records:
                 if isinstance(record, Channel):
-                    channels[record.id] = record.topic
-                    topics.setdefault(record.topic, Topic(record.topic))
-                elif isinstance(record, Message):
-                    topic = topics[channels[record.channel_id]]
+                    if wanted is None or record.topic in wanted:
+                        channels[record.id] = record.topic
+                        found.setdefault(record.topic, Topic(record.topic))
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    topic = found[channels[record.channel_id]]
                     topic.messages.append(json.loads(record.data))
                     topic.log_time_ns.append(record.log_time)
                 elif isinstance(record, Footer):
                     complete = True
         except Exception as exc:  # a cut record or chunk: keep what was read before it
             log.info("flight log %s ends early: %s", path, exc or type(exc).__name__)
-    return FlightLog(path, topics, truncated=not complete)
+    return FlightLog(path, found, truncated=not complete)

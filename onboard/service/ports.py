@@ -2,6 +2,7 @@
 above never knows whether it flies real hardware or the simulated vehicle."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -10,15 +11,19 @@ import numpy as np
 
 @dataclass(frozen=True)
 class StateEstimate:
-    """Newest vehicle state in the project's frames (converted once at the MAVLink boundary)."""
+    """The vehicle's state estimate in the project's frames (converted once at the MAVLink
+    boundary). The one type for it: the MAVLink link publishes it, the port hands it on."""
 
-    t_rx_s: float                 # monotonic receive time
+    t_rx_s: float                 # time.monotonic() at reception
     pos_enu_m: np.ndarray
     vel_enu_m_s: np.ndarray
-    quat_wxyz: np.ndarray
+    quat_wxyz: np.ndarray         # body FLU → world ENU
     rate_flu_rad_s: np.ndarray
+    t_autopilot_s: float = math.nan   # the autopilot's timestamp (boot time); nan: not known
+    source: str = ""              # "odometry" or "local_position" (MAVLink); "" elsewhere
 
     def vector(self) -> np.ndarray:
+        """(13,) [pos, vel, quat, rate] as the controllers take it."""
         return np.concatenate([self.pos_enu_m, self.vel_enu_m_s, self.quat_wxyz, self.rate_flu_rad_s])
 
 

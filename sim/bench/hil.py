@@ -29,12 +29,13 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from onboard.errors import LinkError, RingRotorError
+from onboard.errors import LinkError, LinkTimeout, RingRotorError
+from onboard.service.flightlog import read_flight_log
 from sim.autopilot.config import EstimateCfg
 from sim.bench.common import distribution, print_table, progress, results_dir, write_json
 from sim.hil import REPO_ROOT, HilRig, RigConfig
@@ -266,9 +267,10 @@ class Operator:
 
     def fly(self, mission, finish_timeout_s: float,
             on_progress: Callable[[float], None] = lambda f: None) -> tuple[str, str]:
-        """Send ``mission`` and wait for its end: (outcome, message) with outcome completed,
-        failed, aborted, rejected, not_delivered or timeout."""
-        from onboard.interface.schemas import TERMINAL_EVENTS, Event, Telemetry
+        """Send ``mission`` and follow it with the ground station's follower (groundstation/follow.py)
+        on this operator's subscriptions: (outcome, message) with outcome completed, failed,
+        aborted, rejected, not_delivered or timeout."""
+        from groundstation.follow import follow
 
         try:
             reply = self.gs.send_mission(self.vehicle_id, mission, 5.0)
@@ -276,19 +278,12 @@ class Operator:
             return "not_delivered", str(exc)
         if not reply.accepted:
             return "rejected", "; ".join(reply.reasons)
-        deadline = time.monotonic() + finish_timeout_s
-        while time.monotonic() < deadline:
-            try:
-                item = self._inbox.get(timeout=0.5)
-            except queue.Empty:
-                continue
-            if isinstance(item, Event) and item.mission_id == mission.mission_id and item.kind in TERMINAL_EVENTS:
-                return item.kind.value.removeprefix("mission_"), item.message
-            if isinstance(item, Telemetry) and item.mission.mission_id == mission.mission_id:
-                on_progress(item.mission.progress_frac)
-                if item.mission.state.value in ("completed", "failed", "aborted"):
-                    return item.mission.state.value, ""
-        return "timeout", f"did not end within {finish_timeout_s:.0f} s"
+        try:
+            outcome = follow(self._inbox.get, mission, reply, finish_timeout_s,
+                             on_status=lambda status: on_progress(status.progress_frac))
+        except LinkTimeout:
+            return "timeout", f"did not end within {finish_timeout_s:.0f} s"
+        return outcome.kind.value.removeprefix("mission_"), outcome.message
 
 
 def wait_disarmed(rig: HilRig, timeout_s: float = 30.0) -> bool:
@@ -300,27 +295,6 @@ def wait_disarmed(rig: HilRig, timeout_s: float = 30.0) -> bool:
             return True
         time.sleep(0.2)
     return False
-
-
-def read_topics(path: Path, topics: Iterable[str]) -> dict[str, list[dict]]:
-    """The messages of some topics of a flight log, decoding only those (a soak's log is big);
-    tolerates a cut-off tail like onboard.service.flightlog.read_flight_log."""
-    from mcap.records import Channel, Message
-    from mcap.stream_reader import StreamReader
-
-    wanted = set(topics)
-    out: dict[str, list[dict]] = {t: [] for t in wanted}
-    channels: dict[int, str] = {}
-    with open(path, "rb") as f:
-        try:
-            for record in StreamReader(f, record_size_limit=256 * 2**20).records:
-                if isinstance(record, Channel) and record.topic in wanted:
-                    channels[record.id] = record.topic
-                elif isinstance(record, Message) and record.channel_id in channels:
-                    out[channels[record.channel_id]].append(json.loads(record.data))
-        except Exception as exc:  # noqa: BLE001 - a cut record: keep what was read
-            log.info("flight log %s ends early: %s", path, exc)
-    return out
 
 
 def column(rows: list[dict], name: str) -> np.ndarray:
@@ -423,7 +397,8 @@ def measure_flight(args) -> dict:
             logs = rig.flight_logs()
         finally:
             rig.close()
-        topics = read_topics(logs[-1], ("/solver", "/commands", "/links", "/state", "/reference"))
+        wanted = ("/solver", "/commands", "/links", "/state", "/reference")
+        topics = {t: read.messages for t, read in read_flight_log(logs[-1], wanted).topics.items()}
         update(1.0, "bench hil: done")
     t0, t1 = _flight_window(topics["/commands"])
     delay_s = column([r["mavlink"] for r in _in(topics["/links"], t0, t1)], "state_delay_s")

@@ -27,10 +27,11 @@ import numpy as np
 
 from onboard.interface.missionfile import load_mission_file
 from onboard.interface.validation import check_mission
+from onboard.service.flightlog import read_flight_log
 from sim.bench.common import print_table, progress, results_dir, write_json
 from sim.bench.hil import (
     Operator, ProcessSampler, board_kind, column, ensure_solver, loop_figures, positive_float, process_rows,
-    read_topics, start_rig, this_process, wait_disarmed, warnings,
+    start_rig, this_process, wait_disarmed, warnings,
 )
 from sim.hil import REPO_ROOT
 
@@ -123,7 +124,8 @@ def measure_soak(args) -> dict:
             logs = rig.flight_logs()
         finally:
             rig.close()
-        topics = read_topics(logs[-1], ("/solver", "/links", "/events"))
+        wanted = ("/solver", "/links", "/events")
+        topics = {t: read.messages for t, read in read_flight_log(logs[-1], wanted).topics.items()}
         update(1.0, "bench soak: done")
     solver, link_rows = topics["/solver"], topics["/links"]
     series = sampler.series(t_start, t_end)

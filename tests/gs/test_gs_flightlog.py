@@ -51,6 +51,18 @@ def test_that_a_killed_writer_loses_at_most_the_last_second(tmp_path):
     assert np.all(np.diff(state.array("pos_enu_m")[:, 0]) == 1)
 
 
+def test_that_reading_chosen_topics_decodes_only_those(tmp_path):
+    path = tmp_path / "topics.mcap"
+    with FlightLogWriter(path) as w:
+        for k in range(50):
+            w.log("/size", k * 0.01, {"size_m": 0.4})
+            w.log("/thrusts", k * 0.01, {"thrusts_n": [4.0, 4.0, 4.0, 4.0]})
+    flog = read_flight_log(path, topics=("/size", "/events"))
+    assert len(flog["/size"]) == 50 and len(flog["/thrusts"]) == 0
+    assert set(flog.topics) == {"/size", "/events"} and len(flog["/events"]) == 0
+    assert len(read_flight_log(path)["/thrusts"]) == 50
+
+
 def test_that_a_closed_log_holds_every_message_with_its_json_schema(tmp_path):
     from mcap.reader import make_reader
 

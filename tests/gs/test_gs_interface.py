@@ -212,3 +212,24 @@ def test_that_mission_check_with_the_vehicle_config_uses_the_vehicle_geofence_an
     old.write_text("schema_version = 1\n[mission]\ngeofence_max_enu_m = [2.0, 2.0, 3.0]\n")
     assert gs_main(["mission", "check", str(mission), "--config", str(old)]) == 2
     assert "mission.geofence_max_enu_m has moved to [geofence] max_enu_m" in capsys.readouterr().err
+
+
+def test_that_the_follower_ends_on_the_missions_terminal_event_and_times_out_otherwise():
+    import queue
+
+    from groundstation.follow import follow
+    from onboard.errors import LinkTimeout
+    from onboard.interface import Event, EventKind, MissionReply
+
+    mission = Mission("m1", [Takeoff(1.0), Land()])
+    reply = MissionReply(True, "m1", [], "rr1")
+    inbox: queue.Queue = queue.Queue()
+    for kind, mid in ((EventKind.MISSION_COMPLETED, "other"), (EventKind.STEP_DONE, "m1"),
+                      (EventKind.MISSION_FAILED, "m1"), (EventKind.MISSION_COMPLETED, "m1")):
+        inbox.put(Event("rr1", kind, 1.0, "wall", mid))
+    seen = []
+    outcome = follow(inbox.get, mission, reply, 5.0, on_event=seen.append)
+    assert outcome.kind is EventKind.MISSION_FAILED and outcome.message == "wall"
+    assert [e.kind for e in seen] == [EventKind.STEP_DONE, EventKind.MISSION_FAILED]
+    with pytest.raises(LinkTimeout, match="did not end within 0.3 s"):
+        follow(queue.Queue().get, mission, reply, 0.3)
