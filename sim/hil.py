@@ -118,6 +118,8 @@ class RigConfig:
     world: str | None = None                 # sim world TOML (gaps, objects)
     servo_board: str = "auto"
     offboard_mode: str = "motors"
+    autopilot: str = "px4-1.13"              # sim firmware profile (sim/autopilot/profiles.py)
+    mixer: str | None = None                 # px4-1.13 mixer; None: passthrough for "motors", else airframe
     controller: str = "nmpc"
     zenoh: bool = True
     sim: dict = field(default_factory=dict)       # extra [sim]-level tables for the sim vehicle config
@@ -174,6 +176,8 @@ class HilRig:
                 str(self.sim_status_path), "--onboard-port", str(onboard_port), "--gcs-port", str(free_port())]
         if c.world:
             argv += ["--world", c.world]
+        mixer = c.mixer or ("passthrough" if c.offboard_mode == "motors" else "airframe")
+        argv += ["--autopilot", c.autopilot, "--mixer", mixer]
         self.sim = self._spawn(f"sim_{c.vehicle_id}", argv)
         status = self._wait(lambda: self._read(self.sim_status_path), ready_timeout_s, "the sim vehicle", self.sim)
         if c.servo_board != "none":
@@ -182,7 +186,8 @@ class HilRig:
         self.gcs_port = status["links"]["gcs"]["target"][1] if "links" in status else None
         service_cfg = {
             "schema_version": 1, "vehicle_id": c.vehicle_id,
-            "mavlink": {"url": f"udpin:127.0.0.1:{onboard_port}", "offboard_mode": c.offboard_mode},
+            "mavlink": {"url": f"udpin:127.0.0.1:{onboard_port}", "offboard_mode": c.offboard_mode,
+                        "px4_mixer": mixer},
             "servo": {"url": status.get("servo_pty") or "/dev/null", "enabled": c.servo_board != "none"},
             "control": {"controller": c.controller},
             "log": {"dir": str(self.log_dir)},

@@ -140,7 +140,8 @@ class SimVehicle:
 
     # ------------------------------------------------------------------ loop
     def describe(self) -> str:
-        parts = [f"{n} udp {self.cfg.mavlink.bind_host}:{ep.local_port} -> {ep.target[0]}:{ep.target[1]}"
+        parts = [self.autopilot.fw.describe()]
+        parts += [f"{n} udp {self.cfg.mavlink.bind_host}:{ep.local_port} -> {ep.target[0]}:{ep.target[1]}"
                  for n, ep in self.endpoints.items()]
         if self.board is not None:
             parts.append(f"servo board {self.board.kind} on pty {self.board.pty_path}")
@@ -272,6 +273,10 @@ class SimVehicle:
             "motor_outputs": self.server.motor_outputs(self.plant.thrust_cmd_n).round(4).tolist(),
             "size_m": round(truth.size_m, 4),
             "offboard_setpoint": ap.setpoint.kind.value if ap.setpoint else None,
+            "autopilot": {"profile": ap.fw.profile.name, "mixer": ap.fw.mixer_name,
+                          "ignored_actuator_messages": ap.fw.ignored_actuator_messages,
+                          "param_sets": {"accepted": ap.params.sets_accepted, "refused": ap.params.sets_refused},
+                          "params": dict(ap.params.items())},
             "battery": {"voltage_v": round(b.voltage_v, 3), "current_a": round(b.current_a, 2),
                         "remaining": round(b.remaining_fraction, 4), "consumed_mah": round(b.consumed_mah, 2)},
             "counters": self.server.counters(),
@@ -307,6 +312,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--onboard-bind-port", type=int, help="local port for the onboard link (0 = ephemeral)")
     p.add_argument("--gcs-bind-port", type=int, help="local port for the ground-station link (0 = ephemeral)")
     p.add_argument("--duration-s", type=float, help="stop after this much sim time")
+    p.add_argument("--autopilot", choices=["px4-1.13", "px4-1.15", "ardupilot-4.5"],
+                   help="firmware profile: version, parameters, offboard rules (default: the config's "
+                        "autopilot.profile, px4-1.13)")
+    p.add_argument("--mixer", choices=["airframe", "passthrough"],
+                   help="px4-1.13 group-0 mixer: airframe (roll/pitch/yaw/thrust, the default) or passthrough "
+                        "(per-motor commands, what offboard_mode motors needs)")
 
 
 def config_with_overrides(args) -> SimVehicleConfig:
@@ -336,6 +347,10 @@ def config_with_overrides(args) -> SimVehicleConfig:
         cfg = msgspec.structs.replace(cfg, faults=[*cfg.faults, *load_faults(args.faults)])
     if args.world:
         cfg = msgspec.structs.replace(cfg, world=msgspec.structs.replace(cfg.world, file=args.world))
+    ap_changes = {k: v for k, v in (("profile", getattr(args, "autopilot", None)),
+                                    ("mixer", getattr(args, "mixer", None))) if v}
+    if ap_changes:
+        cfg = msgspec.structs.replace(cfg, autopilot=msgspec.structs.replace(cfg.autopilot, **ap_changes))
     return cfg
 
 

@@ -33,6 +33,7 @@ from onboard.errors import LinkError, LinkTimeout, ProtocolError
 from onboard.frames import (
     body_to_world_vec, flu_to_frd_vec, frd_to_flu_vec, ned_to_enu_vec, quat_ned_frd_to_enu_flu,
 )
+from onboard.mavlink import ardupilot
 from onboard.mavlink.config import MavlinkLinkConfig
 from onboard.mavlink.signing import SigningMAVLink
 from onboard.mavlink.wire import DatagramTooLarge, bad_kind, finite, parse_datagram
@@ -74,6 +75,7 @@ class AutopilotStatus:
     battery_voltage_v: float = math.nan
     battery_remaining: float = math.nan      # fraction of the usable capacity
     status_texts: tuple[str, ...] = ()       # the newest few STATUSTEXTs
+    autopilot_type: int = 0                  # HEARTBEAT.autopilot (MAV_AUTOPILOT: 12 PX4, 3 ArduPilot)
 
 
 @dataclass
@@ -146,6 +148,7 @@ class MavlinkLink:
         self._min_offset_s = math.inf       # min over estimates of t_rx_s - t_autopilot_s
         self._t0 = time.monotonic()
         self._rejected = 0
+        self._listeners: dict[str, list[Callable]] = {}
 
     # ------------------------------------------------------------ lifecycle
     def __enter__(self) -> "MavlinkLink":
@@ -186,6 +189,21 @@ class MavlinkLink:
         if not self.config.accept_unsigned:
             self._rejected += 1
         return self.config.accept_unsigned
+
+    def add_listener(self, mtype: str, callback: Callable) -> None:
+        """Call ``callback(msg, t_rx_s)`` from the reader thread for every ``mtype`` message from
+        the autopilot's system (e.g. PARAM_VALUE for :mod:`onboard.mavlink.firmware`). Must not block."""
+        self._listeners.setdefault(mtype, []).append(callback)
+
+    def encoder(self):
+        """The pymavlink encoder (``*_encode`` methods) for :meth:`send`."""
+        if self._conn is None:
+            raise LinkError("link is closed")
+        return self._conn.mav
+
+    def send(self, msg) -> None:
+        """Send one encoded message (thread-safe)."""
+        self._send(msg)
 
     # --------------------------------------------------------------- queries
     @property
@@ -283,6 +301,11 @@ class MavlinkLink:
 
     def set_mode(self, mode: FlightMode, timeout_s: float | None = None) -> None:
         main, sub = mode.value
+        if self._status.autopilot_type == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            copter = ardupilot.copter_mode_for(mode)
+            if copter is None:
+                raise LinkError(f"ArduCopter has no mode for {mode.name}")
+            main, sub = int(copter), 0
         base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self._status.armed else 0)
         self._command_ok(mavlink2.MAV_CMD_DO_SET_MODE, (base, main, sub), timeout_s)
 
@@ -416,6 +439,8 @@ class MavlinkLink:
         handler = getattr(self, "_on_" + mtype.lower(), None)
         if handler is not None:
             handler(msg, now)
+        for callback in self._listeners.get(mtype, ()):
+            callback(msg, now)
 
     def _count_seq(self, src: tuple[int, int], seq: int) -> None:
         last = self._last_seq.get(src)
@@ -435,8 +460,12 @@ class MavlinkLink:
         if msg.get_srcComponent() != self.config.target_component:
             return
         self._last_heartbeat_rx_s = now
+        if msg.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            mode = ardupilot.flight_mode_of(msg.custom_mode)
+        else:
+            mode = FlightMode.from_custom_mode(msg.custom_mode)
         self._status = replace(self._status, t_rx_s=now, armed=bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
-                               mode=FlightMode.from_custom_mode(msg.custom_mode), system_status=msg.system_status)
+                               mode=mode, system_status=msg.system_status, autopilot_type=msg.autopilot)
         if self._state != MavlinkLinkState.CONNECTED:
             log.info("autopilot connected on %s", self.config.url)
             self._state = MavlinkLinkState.CONNECTED

@@ -2,7 +2,8 @@
 
 Checks, each with its own timeout (they run in parallel, so the whole check takes about the
 longest one): the config is valid; the autopilot answers (MAVLink heartbeat and a state
-estimate); the servo board answers and runs the expected firmware (``[servo]
+estimate) and would honour ``[mavlink] offboard_mode`` (its AUTOPILOT_VERSION and parameters,
+:mod:`onboard.mavlink.firmware`; a refusal names the parameter or firmware to change); the servo board answers and runs the expected firmware (``[servo]
 expected_firmware``, else ``firmware_servo/VERSION``); the NMPC solver for this exact problem
 is in the cache (never compiled here); the log directory is writable; the Zenoh endpoints
 parse. Exit code 0 when nothing FAILs (WARNs allowed), 1 when a check FAILs, 2 for bad input
@@ -103,11 +104,20 @@ def check_mavlink(t: Target) -> tuple[Verdict, str]:
                 if stats.signing_rejected or stats.signing_bad_signature else ""
             return Verdict.FAIL, f"no autopilot heartbeat on {url} within {t.timeout_s:g} s{hint}"
         hb_s = time.monotonic() - t0
+        from onboard.mavlink.firmware import offboard_verdict, probe
+
+        info = probe(link, t.timeout_s)
+        refusals, notes = offboard_verdict(info, t.mavlink_section.offboard_mode, t.mavlink_section.px4_mixer)
         while link.state_estimate() is None and time.monotonic() - t0 < t.timeout_s:
             time.sleep(0.02)
         status = link.autopilot_status()
-        text = (f"heartbeat after {hb_s:.2f} s on {url}, mode {status.mode.name}, "
+        text = (f"heartbeat after {hb_s:.2f} s on {url}, {info.name}, mode {status.mode.name}, "
                 f"{'ARMED' if status.armed else 'disarmed'}")
+        if refusals:
+            return Verdict.FAIL, text + f"; offboard_mode {t.mavlink_section.offboard_mode} refused: " + \
+                "; ".join(refusals)
+        if notes:
+            text += " (" + "; ".join(notes) + ")"
         battery = status.battery_remaining
         if math.isfinite(battery):
             text += f", battery {battery:.0%}"

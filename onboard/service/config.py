@@ -61,6 +61,9 @@ class MavlinkSection(_S):
     (:class:`onboard.mavlink.config.MavlinkLinkConfig`: url, baud, ids, timeouts, retries)."""
 
     offboard_mode: Literal["motors", "rates"] = "motors"
+    # PX4 <= 1.13: the mixer loaded for SET_ACTUATOR_CONTROL_TARGET group 0 (not readable over
+    # MAVLink): "passthrough" once the pass-through mixer of docs/operations.md is on the SD card.
+    px4_mixer: Literal["airframe", "passthrough"] = "airframe"
     connect_timeout_s: PosFloat = 10.0           # wait this long for the autopilot at start
     state_timeout_s: PosFloat = 0.1              # no state estimate for this long = state dropout
     signing_key_file: str | None = None          # file holding 64 hex chars; never logged

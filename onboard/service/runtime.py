@@ -54,6 +54,7 @@ class Service:
         self.progress = progress
         self.model = VehicleModel.from_toml(cfg.vehicle_model) if cfg.vehicle_model else VehicleModel.default()
         self.link = None
+        self.autopilot_info = None
         self.autopilot = None
         self.servo = None
         self.endpoint = None
@@ -89,6 +90,12 @@ class Service:
         self.link = MavlinkLink(self.link_cfg)
         self.link.open()
         self.link.wait_connected(self.mavlink_section.connect_timeout_s)
+        from onboard.mavlink.firmware import ensure_offboard_supported
+
+        # Refuse an offboard mode this autopilot would ignore or misread, before anything flies.
+        self.autopilot_info = ensure_offboard_supported(self.link, self.mavlink_section.offboard_mode,
+                                                        self.mavlink_section.px4_mixer)
+        log.info("autopilot: %s", self.autopilot_info.summary())
         self.autopilot = AutopilotPortAdapter(self.link)
         if cfg.servo.enabled:
             from onboard.servo.port import open_servo_port
@@ -133,7 +140,8 @@ class Service:
             gs_loss_timeout_s=self.cfg.mission.gs_loss_timeout_s, announce_replies=False)
 
     def describe(self) -> str:
-        return (f"mavlink {self.link_cfg.url}, servo {self.servo_url if self.servo else 'off'}, "
+        info = self.autopilot_info
+        return (f"mavlink {self.link_cfg.url} ({info.name if info else 'autopilot not probed'}), servo {self.servo_url if self.servo else 'off'}, "
                 f"controller {self.cfg.control.controller} (fallback {self.cfg.control.fallback}), "
                 f"offboard {self.mavlink_section.offboard_mode}, zenoh {'on' if self.endpoint else 'off'}")
 

@@ -3,11 +3,12 @@
 No MAVLink here: :mod:`sim.autopilot.server` decodes messages into the calls below and encodes
 the results. Every method takes the sim time ``now_s`` (monotonic seconds since start).
 
-PX4-like rules implemented:
+PX4-like rules implemented (the firmware profile's differences, ArduPilot's GUIDED among them,
+are in :mod:`sim.autopilot.firmware`):
 - OFFBOARD is entered only while setpoints stream (≥ 2 in the last second, the newest younger
-  than ``offboard.loss_timeout_s``); otherwise the mode switch is DENIED.
-- Offboard loss (no setpoint for ``loss_timeout_s``): hold position (AUTO_LOITER), then after
-  ``hold_time_s`` land (AUTO_LAND), then disarm on the ground. If the stream comes back during
+  than the loss timeout, parameter COM_OF_LOSS_T); otherwise the mode switch is DENIED.
+- Offboard loss (no setpoint for the loss timeout): COM_OBL_RC_ACT; by default hold position
+  (AUTO_LOITER), then after ``hold_time_s`` land (AUTO_LAND), then disarm on the ground. If the stream comes back during
   the hold (``resume_when_streaming``, PX4's failsafe clearing during COM_FAIL_ACT_T), OFFBOARD
   is resumed; once landing has started it is not.
 - Kill (ARM_DISARM p1=0, p2=21196) stops the motors at once, even in flight; a plain disarm
@@ -29,6 +30,7 @@ from onboard.model.allocation import motor_command_to_thrust
 from sim.autopilot.config import SimVehicleConfig
 from sim.autopilot.control import Cascade
 from sim.autopilot.estimate import Estimate
+from sim.autopilot.firmware import OBL_DISARM, OBL_LAND, ClimbRateController, FirmwareRules, level_quat
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +63,7 @@ class OffboardSetpoint:
     rate_flu_rad_s: np.ndarray | None = None
     quat_wxyz: np.ndarray | None = None
     thrust_norm: float = 0.0                 # T / (4 * thrust_max_n), in [0, 1]
+    climb_rate_m_s: float | None = None      # ArduPilot: the thrust field read as a climb rate
 
 
 class Autopilot:
@@ -70,6 +73,10 @@ class Autopilot:
         self.cfg = config
         self.model = model
         self.cascade = Cascade(model, config.autopilot.gains)
+        self.fw = FirmwareRules(config, model)
+        self.params = self.fw.params
+        self._climb = ClimbRateController()
+        self._guided_timed_out = False
         p = model.at(model.size_max_m)
         self.thrust_max_n = p.thrust_max_n
         self._k_t = p.k_t_n_per_rpm2
@@ -102,6 +109,7 @@ class Autopilot:
             self._event(6, f"mode {self.mode.name} -> {mode.name}")
         self.mode = mode
         self.cascade.reset()
+        self._guided_timed_out = False
         if est is not None:
             self._target_enu_m = est.pos_enu_m.copy()
             self._target_yaw_rad = yaw_from_quat(est.quat_wxyz)
@@ -111,7 +119,7 @@ class Autopilot:
 
     def setpoint_streaming(self, now_s: float) -> bool:
         recent = [t for t in self._sp_times if now_s - t <= 1.0]
-        return len(recent) >= 2 and now_s - recent[-1] <= self.cfg.offboard.loss_timeout_s
+        return len(recent) >= 2 and now_s - recent[-1] <= self.fw.loss_timeout_s
 
     @property
     def landed_state(self) -> LandedState:
@@ -127,6 +135,9 @@ class Autopilot:
     def on_setpoint(self, sp: OffboardSetpoint) -> None:
         self.setpoint = sp
         self._sp_times.append(sp.t_rx_s)
+        if self._guided_timed_out:
+            self._guided_timed_out = False
+            self._event(5, "guided: attitude targets back")
 
     def arm(self, now_s: float, est: Estimate | None) -> Result:
         if self.armed:
@@ -167,7 +178,8 @@ class Autopilot:
     def request_mode(self, mode: FlightMode, now_s: float, est: Estimate | None) -> Result:
         if mode not in SETTABLE_MODES:
             return Result.UNSUPPORTED
-        if mode == FlightMode.OFFBOARD and not self.setpoint_streaming(now_s):
+        if mode == FlightMode.OFFBOARD and self.fw.stream_needed_to_enter_offboard \
+                and not self.setpoint_streaming(now_s):
             self._event(4, "offboard denied: no setpoint stream")
             return Result.DENIED
         if mode == FlightMode.AUTO_TAKEOFF:
@@ -204,7 +216,9 @@ class Autopilot:
         self._update_failsafes(now_s, est, battery_depleted)
         if not self.armed:
             return np.zeros(4)
-        if self.mode == FlightMode.OFFBOARD and self.setpoint is not None:
+        if self.mode == FlightMode.OFFBOARD and (self.setpoint is not None or self._guided_timed_out):
+            if self._guided_timed_out and self.landed:
+                return np.full(4, self.cfg.autopilot.idle_thrust_n)
             return self._offboard_thrusts(est, size_m, dt_s)
         if self.landed and self.mode != FlightMode.AUTO_TAKEOFF:
             self.cascade.reset()
@@ -233,10 +247,8 @@ class Autopilot:
             return
         if self.mode == FlightMode.OFFBOARD:
             sp = self.setpoint
-            if sp is None or now_s - sp.t_rx_s > ob.loss_timeout_s:
-                self._event(3, "failsafe: offboard lost, holding position")
-                self._set_mode(FlightMode.AUTO_LOITER, now_s, est)
-                self._failsafe_since_s = now_s
+            if sp is None or now_s - sp.t_rx_s > self.fw.loss_timeout_s:
+                self._offboard_lost(now_s, est)
         elif (self._failsafe_since_s is not None and self.mode == FlightMode.AUTO_LOITER
               and ob.resume_when_streaming and self.setpoint_streaming(now_s)):
             self._event(5, "failsafe cleared: offboard setpoints back")
@@ -254,6 +266,25 @@ class Autopilot:
                 self._disarm("auto-disarm after landing")
             elif not self.has_flown and now_s - self._armed_since_s >= ap.auto_disarm_preflight_s:
                 self._disarm("auto-disarm: armed on the ground without take-off")
+
+    def _offboard_lost(self, now_s: float, est: Estimate) -> None:
+        if self.fw.ardupilot:   # GUIDED stays GUIDED: level, zero climb rate (mode_guided.cpp)
+            if not self._guided_timed_out:
+                self._guided_timed_out = True
+                self._climb.reset()
+                self._event(4, "guided: no attitude target for GUID_TIMEOUT, levelling")
+            return
+        action = self.fw.offboard_loss_action()
+        if action == OBL_DISARM:
+            self._event(2, "failsafe: offboard lost, COM_OBL_RC_ACT: motors off")
+            self._disarm("disarmed by the offboard-loss failsafe")
+        elif action == OBL_LAND:
+            self._event(3, "failsafe: offboard lost, landing")
+            self._set_mode(FlightMode.AUTO_LAND, now_s, est)
+        else:
+            self._event(3, "failsafe: offboard lost, holding position")
+            self._set_mode(FlightMode.AUTO_LOITER, now_s, est)
+            self._failsafe_since_s = now_s
 
     def _auto_reference(self, now_s: float, dt_s: float, est: Estimate) -> tuple[np.ndarray, np.ndarray]:
         ap = self.cfg.autopilot
@@ -275,9 +306,18 @@ class Autopilot:
 
     def _offboard_thrusts(self, est: Estimate, size_m: float, dt_s: float) -> np.ndarray:
         sp = self.setpoint
+        if self._guided_timed_out:
+            mass = self.cascade.params(size_m).mass_kg
+            thrust_n = self._climb.thrust_n(0.0, float(est.vel_enu_m_s[2]), est.quat_wxyz, mass, dt_s)
+            return self.cascade.attitude(level_quat(est.quat_wxyz), est.quat_wxyz, est.rate_flu_rad_s,
+                                         thrust_n, size_m, dt_s)
         if sp.kind == SetpointKind.MOTORS:
             return motor_command_to_thrust(sp.motor_cmd, self._k_t, self._top_rpm)
-        thrust_n = float(np.clip(sp.thrust_norm, 0.0, 1.0)) * 4 * self.thrust_max_n
+        if sp.climb_rate_m_s is not None:
+            mass = self.cascade.params(size_m).mass_kg
+            thrust_n = self._climb.thrust_n(sp.climb_rate_m_s, float(est.vel_enu_m_s[2]), est.quat_wxyz, mass, dt_s)
+        else:
+            thrust_n = float(np.clip(sp.thrust_norm, 0.0, 1.0)) * 4 * self.thrust_max_n
         if sp.kind == SetpointKind.RATES:
             return self.cascade.rates(sp.rate_flu_rad_s, est.rate_flu_rad_s, thrust_n, size_m, dt_s)
         return self.cascade.attitude(sp.quat_wxyz, est.quat_wxyz, est.rate_flu_rad_s, thrust_n, size_m, dt_s,

@@ -140,7 +140,9 @@ class SigningCfg(_S):
 
 
 class OffboardCfg(_S):
-    loss_timeout_s: Pos = 0.5   # no setpoint for this long: failsafe (PX4 COM_OF_LOSS_T)
+    # No setpoint for this long: failsafe. The boot value of the profile's parameter (PX4
+    # COM_OF_LOSS_T, ArduPilot GUID_TIMEOUT); None: the firmware default (1.0 s, 3.0 s).
+    loss_timeout_s: Pos | None = None
     hold_time_s: NonNeg = 2.0   # failsafe holds position this long, then lands
     resume_when_streaming: bool = True   # setpoints back during the hold: OFFBOARD again
 
@@ -158,6 +160,8 @@ class ControlGains(_S):
 
 
 class AutopilotCfg(_S):
+    profile: Literal["px4-1.13", "px4-1.15", "ardupilot-4.5"] = "px4-1.13"   # sim/autopilot/profiles.py
+    mixer: Literal["airframe", "passthrough"] = "airframe"   # PX4 1.13 group-0 mixer (sim/autopilot/mixer.py)
     takeoff_altitude_m: Pos = 1.0        # NAV_TAKEOFF without an altitude (PX4 MIS_TAKEOFF_ALT)
     climb_speed_m_s: Pos = 0.8
     land_speed_m_s: Pos = 0.5
@@ -226,6 +230,7 @@ class SimVehicleConfig(_S):
     battery: BatteryConfig = msgspec.field(default_factory=BatteryConfig)
     world: WorldRef = msgspec.field(default_factory=WorldRef)
     faults: list[FaultCfg] = []
+    params: dict[str, float] = {}    # boot values of the profile's parameters (names checked at start)
 
 
 def config_from_dict(raw: dict, source: str = "<dict>") -> SimVehicleConfig:

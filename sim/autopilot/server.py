@@ -4,12 +4,19 @@ One :class:`MavlinkServer` serves every endpoint (onboard 14540, ground station 
 conversions go through :mod:`onboard.frames` only: the flight logic works in ENU/FLU, the wire
 carries NED/FRD.
 
+The firmware profile (``--autopilot``, :mod:`sim.autopilot.profiles`) sets the HEARTBEAT's
+autopilot type and custom modes, AUTOPILOT_VERSION, the parameters (PARAM_* messages,
+:mod:`sim.autopilot.params`) and what the offboard inputs do (:mod:`sim.autopilot.firmware`).
+
 Offboard inputs:
-- SET_ACTUATOR_CONTROL_TARGET (group 0): controls[0:4] are normalised motor commands in [0, 1],
-  thrust t = k_t (c · Ω_top)² (:func:`onboard.model.allocation.motor_command_to_thrust`).
-  Stock PX4 ≥ 1.14 ignores this message; this sim honours it (the "motors" mode).
+- SET_ACTUATOR_CONTROL_TARGET (group 0), px4-1.13 only (the others ignore it, counted as
+  ``ignored_actuator_messages``): with ``--mixer passthrough`` controls[0:4] are normalised
+  motor commands in [0, 1], thrust t = k_t (c · Ω_top)²
+  (:func:`onboard.model.allocation.motor_command_to_thrust`), the "motors" mode; with the
+  airframe mixer they are roll, pitch, yaw in [-1, 1] and thrust in [0, 1] (:mod:`sim.autopilot.mixer`).
 - SET_ATTITUDE_TARGET: body rates in FRD (type_mask 128 = ignore attitude) or an attitude, with a
-  normalised collective thrust thrust_norm = T / (4 · thrust_max_n) (thrust_max_n = 6.5 N).
+  normalised collective thrust thrust_norm = T / (4 · thrust_max_n) (thrust_max_n = 6.5 N); on
+  ArduPilot a climb rate unless GUID_OPTIONS bit 3, and body rates only all three or none.
 
 Bad input: setpoints with NaN/inf, controls or thrust outside [0, 1] or rates beyond 50 rad/s
 are dropped; commands whose needed parameters are NaN/inf/out of range get COMMAND_ACK DENIED,
@@ -40,6 +47,7 @@ from sim.autopilot.autopilot import Autopilot, OffboardSetpoint, Result, Setpoin
 from sim.autopilot.config import STREAMABLE, SimVehicleConfig
 from sim.autopilot.endpoint import UdpEndpoint
 from sim.autopilot.estimate import Estimate
+from sim.autopilot.params import PARAM_MESSAGES
 from sim.battery import Battery
 from sim.plant import PlantState
 
@@ -53,10 +61,6 @@ _SENSORS = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SEN
             | mavlink2.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink2.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
             | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink2.MAV_SYS_STATUS_AHRS
             | mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY | mavlink2.MAV_SYS_STATUS_PREARM_CHECK)
-_CAPABILITIES = (mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                 | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-                 | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
-_FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255   # reports itself as "PX4 1.14.0"
 _ATT_IGNORE = 128
 _CONTROL_TOL = 1e-3          # normalised controls/thrust outside [0, 1] by more: rejected
 _MAX_RATE_RAD_S = 50.0       # body-rate setpoints beyond this are not a sane controller's
@@ -200,14 +204,30 @@ class MavlinkServer:
                                                msg.get_srcComponent())
             link.endpoint.send(ack, snap.now_s, to=addr)   # the ACK goes to the sender
             return verdict
+        if mtype in PARAM_MESSAGES:
+            if not self._for_us(msg.target_system, msg.target_component):
+                return _Verdict.TAKEN
+            replies, broadcast = self.ap.params.handle(self._enc, msg)
+            for reply in replies:
+                if broadcast:
+                    self._broadcast(reply, snap.now_s)
+                else:
+                    link.endpoint.send(reply, snap.now_s, to=addr)
+            return _Verdict.TAKEN
         if mtype == "SET_ACTUATOR_CONTROL_TARGET":
             if not self._for_us(msg.target_system) or msg.group_mlx != 0:
                 return _Verdict.TAKEN
+            fw = self.ap.fw
+            if not fw.profile.actuator_control_target:
+                fw.ignored_actuator_messages += 1   # PX4 >= 1.14 and ArduPilot have no handler
+                return _Verdict.TAKEN
             cmd = msg.controls[:4]
-            if not (finite(cmd) and all(-_CONTROL_TOL <= c <= 1.0 + _CONTROL_TOL for c in cmd)):
+            lo = -1.0 if fw.mixer is not None else 0.0   # roll/pitch/yaw are signed before the mixer
+            if not (finite(cmd) and all(lo - _CONTROL_TOL <= c <= 1.0 + _CONTROL_TOL for c in cmd)
+                    and cmd[3] >= -_CONTROL_TOL):
                 return _Verdict.REJECTED
-            self.ap.on_setpoint(OffboardSetpoint(SetpointKind.MOTORS, snap.now_s,
-                                                 motor_cmd=np.clip(np.asarray(cmd, dtype=float), 0, 1)))
+            motors = fw.mixer.mix(cmd) if fw.mixer is not None else np.clip(np.asarray(cmd, dtype=float), 0, 1)
+            self.ap.on_setpoint(OffboardSetpoint(SetpointKind.MOTORS, snap.now_s, motor_cmd=motors))
             return _Verdict.TAKEN
         if mtype == "SET_ATTITUDE_TARGET":
             if not self._for_us(msg.target_system):
@@ -224,15 +244,23 @@ class MavlinkServer:
                 and -_CONTROL_TOL <= thrust <= 1.0 + _CONTROL_TOL):
             return False
         rate_flu = frd_to_flu_vec(rates_frd)
+        fw = self.ap.fw
+        climb = None
+        if fw.ardupilot:
+            if mask & _THRUST_IGNORE or 0 < mask & 7 < 7:   # GCS_Mavlink.cpp: thrust needed; rates all or none
+                return False
+            if fw.thrust_is_climb_rate():
+                climb = fw.climb_rate_m_s(thrust)
         if mask & _ATT_IGNORE:
-            sp = OffboardSetpoint(SetpointKind.RATES, now_s, rate_flu_rad_s=rate_flu, thrust_norm=thrust)
+            sp = OffboardSetpoint(SetpointKind.RATES, now_s, rate_flu_rad_s=rate_flu, thrust_norm=thrust,
+                                  climb_rate_m_s=climb)
         else:
             try:
                 q = quat_ned_frd_to_enu_flu(np.asarray(msg.q, dtype=float))
             except ValueError:
                 return False
             sp = OffboardSetpoint(SetpointKind.ATTITUDE, now_s, rate_flu_rad_s=rate_flu, quat_wxyz=q,
-                                  thrust_norm=thrust)
+                                  thrust_norm=thrust, climb_rate_m_s=climb)
         self.ap.on_setpoint(sp)
         return True
 
@@ -252,7 +280,9 @@ class MavlinkServer:
             if not int(base) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return Result.UNSUPPORTED
             main = _required(p[1], "param2 (main mode)", 0.0, 255.0)
-            mode = FlightMode.from_main_sub(int(main), int(param_or(p[2], 0)) & 0xFF)
+            mode, copter = self.ap.fw.requested_mode(int(main), int(param_or(p[2], 0)) & 0xFF)
+            if copter is not None:
+                return self._copter_mode(copter, mode, snap)
             return self.ap.request_mode(mode, now, est)
         if command == mavlink2.MAV_CMD_NAV_TAKEOFF:
             amsl = param_or(p[6], math.nan)
@@ -295,6 +325,20 @@ class MavlinkServer:
             return Result.ACCEPTED
         return Result.UNSUPPORTED
 
+    def _copter_mode(self, copter, mode: FlightMode, snap: Snapshot) -> Result:
+        """ArduCopter mode change: GUIDED and LOITER need a position estimate; GUIDED_NOGPS not."""
+        from onboard.mavlink.ardupilot import CopterMode
+
+        if mode is FlightMode.UNKNOWN:
+            return Result.UNSUPPORTED
+        if copter in (CopterMode.GUIDED, CopterMode.LOITER, CopterMode.POSHOLD) and not snap.est_valid:
+            self.ap._event(4, f"Mode change to {copter.name} failed: requires position")
+            return Result.DENIED
+        result = self.ap.request_mode(mode, snap.now_s, snap.est)
+        if result is Result.ACCEPTED:
+            self.ap.fw.copter_mode = copter
+        return result
+
     # -------------------------------------------------------------- outgoing
     def heartbeat(self):
         ap = self.ap
@@ -305,8 +349,8 @@ class MavlinkServer:
             status = mavlink2.MAV_STATE_CRITICAL
         else:
             status = mavlink2.MAV_STATE_ACTIVE if ap.armed else mavlink2.MAV_STATE_STANDBY
-        return self._enc.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, base,
-                                          ap.mode.custom_mode, status)
+        return self._enc.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, ap.fw.profile.mav_autopilot, base,
+                                          ap.fw.custom_mode(ap.mode), status)
 
     def _geodetic(self, pos_enu_m: np.ndarray) -> tuple[int, int, int]:
         s = self.cfg.sim
@@ -383,8 +427,9 @@ class MavlinkServer:
             totals = self.counters()
             return [enc.named_value_int_encode(t_ms, label.encode(), totals[key]) for label, key in _COUNTERS]
         if name == "AUTOPILOT_VERSION":
-            return [enc.autopilot_version_encode(_CAPABILITIES, _FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                               0, 0, 0x52494E47524F5452)]
+            prof = self.ap.fw.profile
+            return [enc.autopilot_version_encode(prof.capabilities, prof.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8,
+                                               [0] * 8, 0, 0, 0x52494E47524F5452)]
         return []
 
     def counters(self) -> dict[str, int]:

@@ -143,6 +143,8 @@ def sim_vehicle(processes, tmp_path):
                 str(status_path), "--onboard-port", str(onboard_port), "--gcs-port", str(gcs_port), *extra_args]
         if "servo_board" not in cfg.get("sim", {}) and "--servo-board" not in extra_args:
             argv += ["--servo-board", "none"]  # MAVLink-only tests need no board (the default is auto)
+        if "mixer" not in cfg.get("autopilot", {}) and "--mixer" not in extra_args:
+            argv += ["--mixer", "passthrough"]  # the tests' motor commands are per motor (px4-1.13 would mix them)
         proc = processes(f"sim_vehicle_{count}", argv)
         handle = SimVehicleHandle(proc, status_path, onboard_port, gcs_port, cfg)
 

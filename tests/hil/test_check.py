@@ -46,7 +46,7 @@ def vehicle(sim_vehicle):
 
 def service_config(tmp_path, mavlink_url: str, servo_url: str, **servo) -> dict:
     return {"schema_version": 1, "vehicle_id": "rr-check",
-            "mavlink": {"url": mavlink_url}, "servo": {"url": servo_url, **servo},
+            "mavlink": {"url": mavlink_url, "px4_mixer": "passthrough"}, "servo": {"url": servo_url, **servo},
             "log": {"dir": str(tmp_path / "logs")},
             "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_tcp_port()}"], "connect": []}}
 

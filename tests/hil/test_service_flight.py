@@ -20,14 +20,18 @@ CHANNELS = ("/state", "/reference", "/commands", "/thrusts", "/size", "/solver",
 
 
 def fly(sim_vehicle, processes, tmp_path, *, mission: str | None = None, offboard_mode: str = "motors",
-        board: str = "simavr", extra_sim: dict | None = None, timeout_s: float = 120.0):
-    """Start the sim and the onboard service; fly ``mission`` (default: the built-in sequence)."""
-    sim = sim_vehicle({"sim": {"servo_board": board, **(extra_sim or {})}})
+        board: str = "simavr", extra_sim: dict | None = None, timeout_s: float = 120.0,
+        sim_tables: dict | None = None, mavlink: dict | None = None):
+    """Start the sim and the onboard service; fly ``mission`` (default: the built-in sequence).
+    ``sim_tables``: more tables of the sim config (e.g. autopilot profile, params); ``mavlink``:
+    more keys of the service's [mavlink]."""
+    sim = sim_vehicle({"sim": {"servo_board": board, **(extra_sim or {})}, **(sim_tables or {})})
     st = sim.wait_status(lambda s: s.get("servo_pty"), 20.0, "the servo board pty")
     assert st["servo_board"] == board, st["servo_board"]   # the board that runs, as the sim names it
     cfg = {
         "schema_version": 1, "vehicle_id": "rr-test",
-        "mavlink": {"url": sim.onboard_url, "offboard_mode": offboard_mode, "connect_timeout_s": 10.0},
+        "mavlink": {"url": sim.onboard_url, "offboard_mode": offboard_mode, "connect_timeout_s": 10.0,
+                    "px4_mixer": "passthrough", **(mavlink or {})},
         "servo": {"url": st["servo_pty"]},
         "log": {"dir": str(tmp_path / "logs")},
     }
