@@ -48,7 +48,9 @@ class AutopilotPortAdapter:
 
     def set_offboard(self, timeout_s: float) -> None:
         self.link.set_mode(FlightMode.OFFBOARD, timeout_s)
-        self.link.wait_mode(FlightMode.OFFBOARD, timeout_s)
+        # The mode shows in the 1 Hz HEARTBEAT (PX4 sends no extra one on a mode change): give it
+        # three heartbeats, however short the command timeout.
+        self.link.wait_mode(FlightMode.OFFBOARD, max(timeout_s, 3.0))
 
     def send_motor_commands(self, command: np.ndarray) -> None:
         self.link.send_motor_commands(command)

@@ -337,6 +337,7 @@ class MavlinkServer:
         result = self.ap.request_mode(mode, snap.now_s, snap.est)
         if result is Result.ACCEPTED:
             self.ap.fw.copter_mode = copter
+            self._next_heartbeat_s = snap.now_s   # Copter::set_mode sends a HEARTBEAT at once
         return result
 
     # -------------------------------------------------------------- outgoing

@@ -50,10 +50,40 @@ def _param_values(conn, bytewise: bool, timeout_s: float = 5.0) -> dict[str, tup
     return got
 
 
+def _mavsdk_reads(sim, profile: str) -> None:
+    """MAVSDK (ground-station link): connects, telemetry, AUTOPILOT_VERSION, one integer parameter."""
+    mavsdk = pytest.importorskip("mavsdk.asyncio")
+    from mavsdk.asyncio.plugins.info import InfoAsync
+    from mavsdk.asyncio.plugins.param import ParamAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    from .test_sim_vehicle_mavsdk import first
+
+    version, _, defaults = DOCUMENTED[profile]
+    int_name = "COM_RC_IN_MODE" if profile.startswith("px4") else "GUID_OPTIONS"
+
+    async def body():
+        cfg = mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
+        async with mavsdk.Mavsdk(cfg) as m:
+            await m.add_any_connection(sim.gcs_url_mavsdk)
+            system = await m.first_autopilot(timeout_s=10.0)
+            tel, info, param = TelemetryAsync(system), InfoAsync(system), ParamAsync(system)
+            pv = await first(tel.subscribe_position_velocity_ned())
+            assert pv.position.north_m == pytest.approx(1.0, abs=0.01)   # ENU y → NED north
+            assert (await first(tel.subscribe_battery())).remaining_percent > 95
+            v = await info.get_version()
+            assert (v.flight_sw_major, v.flight_sw_minor, v.flight_sw_patch) == version
+            assert await param.get_param_int(int_name) == defaults[int_name]
+
+    asyncio.run(body())
+
+
 @pytest.mark.parametrize("profile", list(DOCUMENTED))
-def test_that_pymavlink_reads_and_sets_the_documented_parameters_of_each_profile(profile, sim_vehicle):
+def test_that_mavsdk_and_pymavlink_read_version_telemetry_and_the_documented_parameters_of_each_profile(
+        profile, sim_vehicle):
     version, autopilot, defaults = DOCUMENTED[profile]
-    sim = sim_vehicle({}, extra_args=("--autopilot", profile))
+    sim = sim_vehicle({"sim": {"initial_pos_enu_m": [2.0, 1.0, 0.0]}}, extra_args=("--autopilot", profile))
+    _mavsdk_reads(sim, profile)
     conn = mavutil.mavlink_connection(sim.onboard_url, source_system=1, source_component=191, dialect="common")
     try:
         hb = conn.wait_heartbeat(timeout=5)
@@ -92,37 +122,8 @@ def test_that_pymavlink_reads_and_sets_the_documented_parameters_of_each_profile
         conn.close()
 
 
-@pytest.mark.parametrize("profile", list(DOCUMENTED))
-def test_that_mavsdk_connects_and_reads_telemetry_version_and_parameters_of_each_profile(profile, sim_vehicle):
-    mavsdk = pytest.importorskip("mavsdk.asyncio")
-    from mavsdk.asyncio.plugins.info import InfoAsync
-    from mavsdk.asyncio.plugins.param import ParamAsync
-    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-
-    from .test_sim_vehicle_mavsdk import first
-
-    version, _, defaults = DOCUMENTED[profile]
-    sim = sim_vehicle({"sim": {"initial_pos_enu_m": [2.0, 1.0, 0.0]}}, extra_args=("--autopilot", profile))
-    int_name = "COM_RC_IN_MODE" if profile.startswith("px4") else "GUID_OPTIONS"
-
-    async def body():
-        cfg = mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
-        async with mavsdk.Mavsdk(cfg) as m:
-            await m.add_any_connection(sim.gcs_url_mavsdk)
-            system = await m.first_autopilot(timeout_s=10.0)
-            tel, info, param = TelemetryAsync(system), InfoAsync(system), ParamAsync(system)
-            pv = await first(tel.subscribe_position_velocity_ned())
-            assert pv.position.north_m == pytest.approx(1.0, abs=0.01)
-            assert (await first(tel.subscribe_battery())).remaining_percent > 95
-            v = await info.get_version()
-            assert (v.flight_sw_major, v.flight_sw_minor, v.flight_sw_patch) == version
-            assert await param.get_param_int(int_name) == defaults[int_name]
-
-    asyncio.run(body())
-
-
+# px4-1.13 in motors mode (pass-through mixer) is what tests/hil/test_service_flight.py flies.
 FLIGHTS = {   # profile: (offboard mode, sim config tables)
-    "px4-1.13": ("motors", {}),
     "px4-1.15": ("rates", {}),
     "ardupilot-4.5": ("rates", {"params": {"GUID_OPTIONS": 8}}),
 }
@@ -166,7 +167,6 @@ REFUSALS = [   # (profile, sim tables, service [mavlink], words the reason must 
     ("px4-1.13", {"autopilot": {"mixer": "airframe"}}, {"offboard_mode": "motors"},
      ["roll/pitch/yaw/thrust", 'px4_mixer = "passthrough"']),
     ("ardupilot-4.5", {}, {"offboard_mode": "rates"}, ["climb rate", "GUID_OPTIONS = 8"]),
-    ("ardupilot-4.5", {"params": {"GUID_OPTIONS": 8}}, {"offboard_mode": "motors"}, ["no MAVLink motor-command"]),
 ]
 
 

@@ -110,3 +110,24 @@ def test_that_unknown_or_out_of_range_boot_parameters_are_config_errors():
         autopilot(params={"COM_OBL_RC_ACT": 9})
     with pytest.raises(ConfigError, match="integer"):
         autopilot(params={"COM_RC_IN_MODE": 2.5})
+
+
+@pytest.mark.parametrize("firmware,version,params,mode,mixer,refused", [
+    ("px4", (1, 13, 3), {}, "motors", "passthrough", None),
+    ("px4", (1, 13, 3), {}, "motors", "airframe", "px4_mixer"),
+    ("px4", (1, 13, 3), {}, "rates", "airframe", None),
+    ("px4", (1, 15, 4), {}, "motors", "passthrough", "removed in PX4 1.14"),
+    ("px4", (1, 15, 4), {}, "rates", "airframe", None),
+    ("ardupilot", (4, 5, 7), {"GUID_OPTIONS": 8}, "motors", "airframe", "no MAVLink motor-command"),
+    ("ardupilot", (4, 5, 7), {"GUID_OPTIONS": 1}, "rates", "airframe", "GUID_OPTIONS = 9"),
+    ("ardupilot", (4, 5, 7), {"GUID_OPTIONS": 9}, "rates", "airframe", None),
+    ("unknown", None, {}, "rates", "airframe", "cannot tell"),
+])
+def test_that_the_offboard_verdict_follows_the_firmware_matrix(firmware, version, params, mode, mixer, refused):
+    from onboard.mavlink.firmware import AutopilotInfo, offboard_verdict
+
+    refusals, _ = offboard_verdict(AutopilotInfo(firmware, version, 0, params), mode, mixer)
+    if refused is None:
+        assert refusals == []
+    else:
+        assert len(refusals) == 1 and refused in refusals[0]
