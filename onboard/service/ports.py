@@ -3,7 +3,7 @@ above never knows whether it flies real hardware or the simulated vehicle."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -25,6 +25,27 @@ class StateEstimate:
     def vector(self) -> np.ndarray:
         """(13,) [pos, vel, quat, rate] as the controllers take it."""
         return np.concatenate([self.pos_enu_m, self.vel_enu_m_s, self.quat_wxyz, self.rate_flu_rad_s])
+
+
+@dataclass
+class VehicleSnapshot:
+    """What the loop knows about the vehicle this period (ENU/FLU, SI): the mission executor's
+    input. Lives here, beside the ports, so the service and the missions share it without
+    importing each other."""
+
+    t_s: float
+    pos_enu_m: np.ndarray
+    vel_enu_m_s: np.ndarray
+    quat_wxyz: np.ndarray
+    rate_flu_rad_s: np.ndarray
+    size_m: float                     # measured
+    size_target_m: float              # last commanded
+    servo_ok: bool = True             # morphing available
+    on_ground: bool = False
+    thrusts_n: np.ndarray = field(default_factory=lambda: np.zeros(4))  # commanded
+    battery_remaining_frac: float = float("nan")
+    mass_kg_model: float = float("nan")  # what the controller currently assumes
+    ready_to_fly: bool = True         # False while arming / switching to offboard: segment clocks wait
 
 
 class AutopilotPort(Protocol):

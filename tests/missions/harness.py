@@ -76,7 +76,7 @@ class Sim:
             quat_wxyz=s.quat_wxyz, rate_flu_rad_s=s.rate_flu_rad_s, size_m=s.size_m,
             size_target_m=self.plant.size_target_m, on_ground=s.on_ground,
             thrusts_n=self.plant.thrust_cmd_n.copy(), battery_remaining_frac=1.0,
-            mass_kg_model=self.executor._model_mass())
+            mass_kg_model=self.executor.ctx.model_mass())
 
     def submit(self, mission: Mission) -> MissionReply:
         reply = self.executor.submit(mission, self.snapshot())

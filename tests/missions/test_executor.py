@@ -49,7 +49,7 @@ def mission(*steps, mid="m") -> Mission:
 
 
 def state_of(e: MissionExecutor):
-    w = e.reference(snap(t=e._now()))
+    w = e.reference(snap(t=e.ctx.now()))
     return e.status(), e.payload(), e.size_target_m(), w.pos_enu_m[0].copy()
 
 
@@ -107,7 +107,7 @@ def test_that_the_paper_mission_files_are_accepted():
 ])
 def test_that_an_unflyable_mission_is_rejected_with_its_reason_and_changes_nothing(ex, bad, fragment):
     before = state_of(ex)
-    reply = ex.submit(bad, snap(t=ex._now()))
+    reply = ex.submit(bad, snap(t=ex.ctx.now()))
     assert not reply.accepted
     assert any(fragment in r for r in reply.reasons), reply.reasons
     assert ex.events[-1].kind is EventKind.MISSION_REJECTED
@@ -275,3 +275,16 @@ def test_that_missing_size_telemetry_still_gives_a_reference():
     w = e.reference(s)
     assert np.all(np.isfinite(w.thrusts_n)) and w.size_m[0] == pytest.approx(0.414)
     assert e.size_target_m() == pytest.approx(0.414)
+
+
+def test_that_every_step_type_has_exactly_one_registered_program():
+    import typing
+
+    from onboard.interface.schemas import Step
+    from onboard.missions.programs import PROGRAMS, program, program_for
+
+    step_types = set(typing.get_args(Step))
+    assert set(PROGRAMS) == step_types
+    assert program_for(Hold(duration_s=1.0)) is PROGRAMS[Hold]
+    with pytest.raises(ValueError, match="already registered"):
+        program(Hold)(lambda ctx, s: iter(()))

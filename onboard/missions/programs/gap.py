@@ -1,0 +1,47 @@
+"""The gap crossing: the pass size, the constant-speed line through the opening, and the check
+at the commit point that the servo follows the plan (else brake before the wall)."""
+from __future__ import annotations
+
+import numpy as np
+
+from onboard.interface.schemas import CrossGap
+from onboard.missions.context import ProgramContext, Segment
+from onboard.missions.planning import gap_pass_size_m, plan_gap
+from onboard.missions.programs import program
+
+
+@program(CrossGap)
+def cross_gap(ctx: ProgramContext, s: CrossGap):
+    a, cfg = ctx.anchor, ctx.cfg
+    holding = ctx.payload_contact_m if ctx.payload is not None else None
+    pass_size = gap_pass_size_m(s, ctx.limits, holding)
+    # Aim a tolerance below the pass size so the measured size is <= it at the ready point;
+    # holding a payload the size stays (L_ref keeps squeezing below the contact size).
+    aim = max(pass_size - cfg.size_tol_m, ctx.model.size_min_m) if holding is None else a.size_m
+    plan = plan_gap(s, a.pos_enu_m, a.yaw_rad, a.size_m, aim, cfg.servo, ready_m=cfg.gap_ready_m,
+                    cruise_half_m=cfg.gap_cruise_half_m, size_tol_m=cfg.size_tol_m,
+                    transit_speed_m_s=ctx.limits.transit_speed_m_s, a_max_m_s2=cfg.a_max_m_s2,
+                    brake_a_m_s2=cfg.brake_a_m_s2, size_max_m=max(a.size_m, aim))
+    t_grid = np.arange(0.0, plan.trajectory.duration_s + 1.0, 0.01)
+    predicted = cfg.servo.predict(plan.size, a.size_m, t_grid)
+    record: dict = {"pass_size_m": round(pass_size, 4), "commanded_size_m": round(aim, 4)}
+
+    def monitor(seg, snap, t_rel):
+        # Past the commit point the servo must follow the plan, or we brake before the wall.
+        if plan.t_commit_s <= t_rel and "commit_checked" not in record:
+            record["commit_checked"] = True
+            expect = float(np.interp(t_rel, t_grid, predicted))
+            if abs(snap.size_m - expect) > 0.015:
+                return (f"cross_gap: the size ({snap.size_m:.3f} m) does not follow the plan "
+                        f"({expect:.3f} m) before the opening: braking")
+        if "size_at_plane_m" not in record and t_rel >= plan.t_plane_s:
+            record["size_at_plane_m"] = round(float(snap.size_m), 4)
+        if "size_at_ready_m" not in record and t_rel >= plan.t_ready_s:
+            record["size_at_ready_m"] = round(float(snap.size_m), 4)
+        return None
+
+    yield Segment("cross_gap", plan.trajectory, plan.size, done=ctx.at_end(settle_s=0.2),
+                  duration_s=plan.trajectory.duration_s, monitor=monitor)
+    record.pop("commit_checked", None)
+    record["ready_before_plane_m"] = cfg.gap_ready_m
+    return record
