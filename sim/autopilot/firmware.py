@@ -15,10 +15,9 @@ so a PARAM_SET acts at once:
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from onboard.frames import quat_from_yaw, yaw_from_quat
 from onboard.mavlink.ardupilot import CopterMode, copter_mode_for, flight_mode_of
 from onboard.mavlink.px4 import FlightMode
 from onboard.model import GRAVITY_M_S2, VehicleModel
@@ -118,6 +117,4 @@ class ClimbRateController:
 
 def level_quat(quat_wxyz: np.ndarray) -> np.ndarray:
     """The attitude with the same yaw and no tilt."""
-    w, x, y, z = quat_wxyz
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+    return quat_from_yaw(yaw_from_quat(quat_wxyz))
