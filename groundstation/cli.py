@@ -14,6 +14,7 @@ COMMANDS = {
         "run": "groundstation.commands.mission|send a mission file and follow it to completion",
         "check": "groundstation.commands.mission|validate a mission file offline",
     },
+    "view": "groundstation.commands.view|the flight in Foxglove: live WebSocket relay of the fleet, or a flight log",
     "log": {
         "plot": "groundstation.commands.logplot|plot an MCAP flight log to PNGs",
     },

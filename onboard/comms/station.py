@@ -101,7 +101,9 @@ class GroundStation:
     """
 
     def __init__(self, config: ZenohConfig, name: str | None = None,
-                 max_message_bytes: int = MAX_STREAM_BYTES):
+                 max_message_bytes: int = MAX_STREAM_BYTES, announce: bool = True):
+        """``announce=False``: hold no liveliness token (a passive viewer: vehicles neither count
+        it as their ground station nor hold when it goes)."""
         self.name = keys.check_gs_name(name or default_name(config))
         self._max_bytes = max_message_bytes
         self._subs: list = []
@@ -109,8 +111,10 @@ class GroundStation:
         self._drop_lock = threading.Lock()
         self.dropped = {"telemetry": 0, "events": 0}
         self.session = open_session(config)
+        self._token = None
         try:
-            self._token = self.session.liveliness().declare_token(keys.gs_alive(self.name))
+            if announce:
+                self._token = self.session.liveliness().declare_token(keys.gs_alive(self.name))
         except BaseException:
             self.session.close()
             raise
@@ -239,7 +243,8 @@ class GroundStation:
         if self._fleet is not None:
             self._fleet.close()
         for entity in (*self._subs, self._token):
-            entity.undeclare()
+            if entity is not None:
+                entity.undeclare()
         self.session.close()
 
     def __enter__(self) -> "GroundStation":

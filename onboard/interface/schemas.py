@@ -36,6 +36,10 @@ class PayloadState(_Strict):
     attached: bool = False
     mass_kg: float = 0.0  # mass the controller uses (known, or the estimate once adopted)
     mass_estimate_kg: float | None = None  # online estimate, None when not estimating
+    # what the 3D view draws of a held object (added; defaults keep older messages valid)
+    shape: str = ""                        # box | cylinder | ellipsoid
+    dimensions_m: Vec3 | None = None       # full extents, object axes
+    offset_body_m: Vec3 | None = None      # its COG in the body frame (FLU)
 
 
 class BatteryState(_Strict):
@@ -88,6 +92,8 @@ class Telemetry(_Strict):
     mavlink: LinkStatus = LinkStatus()
     servo: LinkStatus = LinkStatus()
     solver: SolverStats = SolverStats()
+    # the reference path ahead (world ENU, now first; a few points of the controller's horizon)
+    path_ahead_enu_m: list[Vec3] = []
 
 
 # ----------------------------------------------------------------------------- events

@@ -58,6 +58,20 @@ CHANNELS: dict[str, dict[str, Any]] = {
                  "mass_estimate_kg": _num(), "cog_m": _vec(3)},
     "/mission": {"mission_id": {"type": ["string", "null"]}, "state": _str(),
                  "step_index": _num(), "step_name": _str(), "progress_frac": _num()},
+    "/mission_status": {"mission_id": {"type": ["string", "null"]}, "state": _str(), "step_index": _num(),
+                        "step_name": _str(), "progress_frac": _num()},
+    "/tracking": {"error_m": _num(), "error_enu_m": _vec(3)},
+    "/limits": {"thrust_max_n": _num(), "size_min_m": _num(), "size_max_m": _num()},
+}
+
+#: topic -> Foxglove well-known schema (JSON Schema encoding; onboard/interface/foxglove.py).
+#: The 3D scene of the flight (onboard/service/scene_log.py); these messages carry no ``t_s``.
+FOXGLOVE_CHANNELS: dict[str, str] = {
+    "/tf": "foxglove.FrameTransforms",
+    "/scene": "foxglove.SceneUpdate",   # the vehicle as it is, the reference path ahead
+    "/path": "foxglove.SceneUpdate",    # the path flown
+    "/world": "foxglove.SceneUpdate",   # the mission's geometry; the sim world (the HIL rig)
+    "/log": "foxglove.Log",             # events
 }
 
 
@@ -114,8 +128,14 @@ class FlightLogWriter:
         self._file = open(path, "wb")
         self._writer = Writer(self._file, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="ringrotor")
-        for topic, props in self._channel_props.items():
-            sid = self._writer.register_schema(topic.strip("/"), "jsonschema", json_schema(topic, props))
+        from onboard.interface.foxglove import schema_bytes
+
+        schemas = {name: self._writer.register_schema(name, "jsonschema", schema_bytes(name))
+                   for name in dict.fromkeys(FOXGLOVE_CHANNELS.values())}
+        topics = [(t, self._writer.register_schema(t.strip("/"), "jsonschema", json_schema(t, props)))
+                  for t, props in self._channel_props.items()]
+        topics += [(t, schemas[name]) for t, name in FOXGLOVE_CHANNELS.items()]
+        for topic, sid in topics:
             cid = self._writer.register_channel(topic, "json", sid)
             if self._channels.setdefault(topic, cid) != cid:   # ids are the same in every part
                 raise RuntimeError("flight log: channel ids changed across parts")
@@ -146,6 +166,22 @@ class FlightLogWriter:
             self.dropped += 1
             return False
 
+    def log_lazy(self, topic: str, build, log_time_ns: int | None = None) -> bool:
+        """Queue a message that ``build()`` makes later, on the writer thread (never blocks; the
+        caller's thread pays only the queueing). ``build`` returns the message's fields, or None
+        to write nothing. False when dropped."""
+        channel = self._channels.get(topic)
+        if channel is None:
+            raise KeyError(f"unknown flight-log topic {topic!r}")
+        if self._closed:
+            return False
+        try:
+            self._queue.put_nowait((channel, log_time_ns or time.time_ns(), build))
+            return True
+        except queue.Full:
+            self.dropped += 1
+            return False
+
     def _run(self) -> None:
         seq: dict[int, int] = {}
         last_flush = time.monotonic()
@@ -158,9 +194,17 @@ class FlightLogWriter:
                 break
             if item:
                 channel, log_time_ns, data = item
-                seq[channel] = seq.get(channel, 0) + 1
-                self._writer.add_message(channel, log_time_ns, data, log_time_ns, seq[channel])
-                self.written += 1
+                if callable(data):
+                    try:
+                        fields = data()
+                    except Exception:  # noqa: BLE001 - a bad scene message must not stop the log
+                        log.exception("flight log: building a message failed")
+                        fields = None
+                    data = None if fields is None else self._encoder.encode(fields)
+                if data is not None:
+                    seq[channel] = seq.get(channel, 0) + 1
+                    self._writer.add_message(channel, log_time_ns, data, log_time_ns, seq[channel])
+                    self.written += 1
             now = time.monotonic()
             if now - last_flush >= self.flush_interval_s:
                 self._writer.flush()  # closes the chunk: readable after a kill -9

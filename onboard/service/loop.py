@@ -78,6 +78,7 @@ class ControlLoop:
         self.command_timeout_s = command_timeout_s
         self.low_battery_frac = low_battery_frac
         self.flightlog = flightlog
+        self.scene = None   # a SceneLog (onboard/service/scene_log.py): the 3D scene in the flight log
         self.telemetry = telemetry
         self.telemetry_period_s = 1.0 / telemetry_rate_hz
         self.servo_period_s = 1.0 / servo_keepalive_hz
@@ -140,6 +141,8 @@ class ControlLoop:
         log.info("event %s: %s", kind, message)
         if self.flightlog is not None:
             self.flightlog.log("/events", t, {"kind": kind, "message": message, "data": data})
+        if self.scene is not None:
+            self.scene.event(kind, message)
         if self.event_sink is not None:
             try:
                 self.event_sink(kind, message, data)
@@ -415,6 +418,8 @@ class ControlLoop:
                                 "rate_flu_rad_s": ref.rate_flu_rad_s[0].tolist(),
                                 "thrusts_n": ref.thrusts_n[0].tolist()})
         fl.log("/thrusts", now, {"thrusts_n": out.thrusts_n.tolist()})
+        if self.scene is not None:
+            self.scene.step(now, est, ref, out.thrusts_n, self._size_m, self.executor.payload())
         cmd = {"mode": self.offboard_mode, "phase": self.phase.value}
         if self.offboard_mode == "motors":
             cmd["motor_cmd"] = thrust_to_motor_command(out.thrusts_n, self._k_t, self._top_rpm).tolist()

@@ -121,6 +121,11 @@ class Service:
             telemetry_rate_hz=cfg.mission.telemetry_rate_hz, servo_keepalive_hz=cfg.servo.keepalive_hz,
             state_dropout_land_s=cfg.mission.state_dropout_land_s, faults=cfg.faults,
             event_sink=self._on_loop_event)
+        if self.flightlog is not None:
+            from onboard.service.scene_log import SceneLog
+
+            self.loop.scene = SceneLog(self.flightlog, self.model, cfg.vehicle_id, catalogue=self.executor.catalogue,
+                                       mission_status=self.executor.status)
         if cfg.zenoh is not None:
             self._open_zenoh()
         if self.start_mission is not None:
@@ -150,6 +155,8 @@ class Service:
         if self.flightlog is not None:
             self.flightlog.log("/mission", time.monotonic(), {"kind": event.kind.value, "message": event.message,
                                                               "mission_id": event.mission_id or ""})
+        if self.loop is not None and self.loop.scene is not None:
+            self.loop.scene.event(event.kind.value, f"{event.mission_id or ''} {event.message}".strip())
         if self.endpoint is not None:
             try:
                 self.endpoint.publish_event(event.kind, event.message, event.mission_id, data=event.data)
@@ -182,7 +189,16 @@ class Service:
         except LinkError as exc:
             return MissionReply(accepted=False, mission_id=mission.mission_id, reasons=[str(exc)],
                                 vehicle_id=self.cfg.vehicle_id)
-        return self.executor.submit(mission, snap)
+        reply = self.executor.submit(mission, snap)
+        self._scene_mission(mission, reply)
+        return reply
+
+    def _scene_mission(self, mission, reply) -> None:
+        from onboard.interface.schemas import Abort
+
+        abort_only = len(mission.steps) == 1 and isinstance(mission.steps[0], Abort)
+        if reply.accepted and not abort_only and self.loop is not None and self.loop.scene is not None:
+            self.loop.scene.mission(mission)
 
     def _on_gs_lost(self) -> None:
         log.warning("ground station lost: finishing the segment, then holding")
@@ -201,10 +217,25 @@ class Service:
                 raise LinkError(f"no {missing} within {timeout_s} s: cannot start mission {mission.mission_id!r}")
             time.sleep(0.02)
         reply = self.executor.submit(mission, self._snapshot())
+        self._scene_mission(mission, reply)
         if not reply.accepted:
             raise ConfigError(f"mission {mission.mission_id!r} rejected: {'; '.join(reply.reasons)}")
 
+    @staticmethod
+    def _path_ahead(ref, stride: int = 4) -> list:
+        if ref is None:
+            return []
+        return [tuple(round(float(v), 4) for v in p) for p in ref.pos_enu_m[::stride]]
+
+    def _payload_view(self, payload):
+        from onboard.interface.scene import payload_view
+
+        scene = self.loop.scene if self.loop is not None else None
+        return scene.payload_view(payload) if scene is not None else payload_view(payload, self.executor.catalogue)
+
     def _telemetry(self, loop, snap) -> None:
+        import msgspec
+
         from onboard.interface.schemas import (
             BatteryState, LinkStatus, PayloadState, Pose, SolverStats, Telemetry,
         )
@@ -233,7 +264,12 @@ class Service:
                              reconnects=int(servo_link.get("reconnects", 0))),
             solver=SolverStats(controller=loop.active_controller, status=out.status.value if out else "",
                                solve_ms=float(out.solve_ms) if out else 0.0),
+            path_ahead_enu_m=self._path_ahead(loop.last_ref),
         )
+        if payload is not None:
+            view = self._payload_view(payload)
+            tel = msgspec.structs.replace(tel, payload=msgspec.structs.replace(
+                tel.payload, shape=view.shape, dimensions_m=view.dims_m, offset_body_m=view.offset_body_m))
         try:
             self.endpoint.publish_telemetry(tel)
         except Exception as exc:  # noqa: BLE001

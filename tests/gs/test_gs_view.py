@@ -1,0 +1,103 @@
+"""``ringrotor-gs view`` and the Foxglove side of the flight log, without a flying vehicle: the
+schemas and layout derived from foxglove-sdk, the bind policy, and a recorded flight served over
+Foxglove's WebSocket protocol to a client of ours."""
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+import types
+
+import numpy as np
+import pytest
+
+from onboard.interface import foxglove as fx
+from sim.hil import REPO_ROOT, Proc, free_port
+
+
+def test_that_the_committed_foxglove_schemas_are_derived_from_the_installed_sdk():
+    pytest.importorskip("foxglove")
+    from groundstation.view.schemagen import derive
+
+    committed = json.loads(fx.SCHEMA_FILE.read_text())
+    assert committed == derive()
+    scene = committed[fx.SCENE_UPDATE]["properties"]["entities"]["items"]["properties"]
+    assert {"frame_id", "frame_locked", "cubes", "cylinders", "lines", "texts"} <= set(scene)
+    assert committed[fx.SCENE_UPDATE]["properties"]["entities"]["items"]["properties"]["timestamp"]["title"] == "time"
+
+
+def test_that_the_layout_is_the_generated_one_and_reads_only_topics_that_logs_and_the_live_view_serve():
+    pytest.importorskip("foxglove")
+    from groundstation.view.layout import LAYOUT_FILE, build, topics_used
+    from groundstation.view.live import PLOT_TOPICS
+    from onboard.service.flightlog import CHANNELS, FOXGLOVE_CHANNELS
+
+    layout = json.loads(LAYOUT_FILE.read_text())
+    assert layout == build()
+    used = topics_used(layout)
+    assert used <= set(CHANNELS) | set(FOXGLOVE_CHANNELS)
+    assert used <= {f"/{t}" for t in PLOT_TOPICS} | set(FOXGLOVE_CHANNELS) - {"/tf"}
+    thrust = layout["configById"]["Plot!thrusts"]["paths"]
+    assert any(p["value"] == "/limits.thrust_max_n" for p in thrust)
+
+
+def test_that_view_refuses_a_network_bind_without_allow_insecure_and_opens_nothing():
+    res = subprocess.run([sys.executable, "-m", "groundstation.cli", "view", "--bind", "0.0.0.0", "--port", "0"],
+                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=30)
+    assert res.returncode == 2
+    assert res.stderr.count("\n") == 1 and "--allow-insecure" in res.stderr, res.stderr
+
+
+def _record(path, steps: int = 80) -> None:
+    """A short flight log written by the service's own writer and scene recorder."""
+    from onboard.model import VehicleModel
+    from onboard.service.flightlog import FlightLogWriter
+    from onboard.service.scene_log import SceneLog
+
+    with FlightLogWriter(path) as fl:
+        scene = SceneLog(fl, VehicleModel.default(), "rr7")
+        t0 = time.monotonic()
+        for i in range(steps):
+            now = t0 + 0.01 * i
+            pos = np.array([0.01 * i, 0.0, 1.0])
+            est = types.SimpleNamespace(pos_enu_m=pos, quat_wxyz=np.array([1.0, 0.0, 0.0, 0.0]))
+            ref = types.SimpleNamespace(pos_enu_m=np.tile(pos, (21, 1)))
+            fl.log("/state", now, {"pos_enu_m": pos, "quat_wxyz": est.quat_wxyz})
+            scene.step(now, est, ref, np.full(4, 4.0), 0.414 - 0.001 * i, None)
+            time.sleep(0.01)
+        scene.event("fault", "a test fault")
+
+
+def test_that_view_log_serves_a_recorded_flight_with_foxglove_schemas_over_websocket(tmp_path):
+    pytest.importorskip("foxglove")
+    pytest.importorskip("websockets")
+    from groundstation.view.wsclient import FoxgloveClient
+
+    log_path = tmp_path / "flight.mcap"
+    _record(log_path)
+    port = free_port(socket.SOCK_STREAM)
+    view = Proc("view", [sys.executable, "-m", "groundstation.cli", "view", "--log", str(log_path), "--port",
+                         str(port), "--speed", "1", "--world", "sim/worlds/hole_vertical.toml"], tmp_path / "view.log")
+    got: dict[str, list] = {}
+    try:
+        deadline = time.monotonic() + 20
+        while "serving" not in view.output():
+            assert view.alive() and time.monotonic() < deadline, view.output()
+            time.sleep(0.05)
+        with FoxgloveClient(f"ws://127.0.0.1:{port}") as c:
+            end = time.monotonic() + 20
+            c.run(lambda topic, t, payload, rx: got.setdefault(topic, []).append(json.loads(payload)),
+                  lambda: "/log" in got or time.monotonic() > end)
+            assert c.server_info["metadata"]["fg-library"].startswith("foxglove-sdk-python")
+            schemas = {ch["topic"]: ch["schemaName"] for ch in c.channels.values()}
+    finally:
+        view.stop()
+    assert schemas["/tf"] == fx.FRAME_TRANSFORMS and schemas["/scene"] == fx.SCENE_UPDATE
+    assert schemas["/log"] == fx.LOG and schemas["/state"] == "state"
+    xs = [m["transforms"][0]["translation"]["x"] for m in got["/tf"]]
+    assert got["/tf"][0]["transforms"][0]["child_frame_id"] == "rr7/body" and np.all(np.diff(xs) > 0)
+    assert any(e["id"] == "world/frame/frame" for e in got["/world"][-1]["entities"])   # the --world hole
+    assert got["/log"][0]["level"] == fx.ERROR and "a test fault" in got["/log"][0]["message"]
