@@ -70,6 +70,10 @@ def run_experiment(key: str, mission: str, world: str, start_enu_m, workdir: Pat
         sim = rig.sim_status()
         rig.stop_service()
         logs = rig.flight_logs()
+    if logs:
+        from sim.world_scene import add_world_to_log
+
+        add_world_to_log(logs[-1], world)   # the sim's walls and objects in the log's 3D scene
     world_status = sim.get("world", {})
     result = {"experiment": key, "exit_code": proc.returncode, "ok": proc.returncode == 0 and not sim.get("crashed")
               and not world_status.get("collisions"), "crashed": sim.get("crashed"),

@@ -171,10 +171,8 @@ def _serve_log(args, world, stop) -> int:
     try:
         _announce(server, args.bind, f"serving {args.log} (the replay starts when a client subscribes)")
         replay(args.log, ctx, server, world=world, speed=args.speed, loop=args.loop, stop=stop,
-               duration_s=args.duration_s, subscribed=subscribed)
-        if not args.loop and args.duration_s is None:
-            print("ringrotor-gs view: replay finished; Ctrl-C to stop", flush=True)
-            _wait(args, stop)
+               duration_s=args.duration_s, subscribed=subscribed, hold=args.duration_s is None,
+               on_done=lambda: print("ringrotor-gs view: replay finished; Ctrl-C to stop", flush=True))
     finally:
         server.stop()
     return 0

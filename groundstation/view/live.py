@@ -111,6 +111,13 @@ class FleetRelay:
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
         self._stop = threading.Event()
         self._last_world = -math.inf
+        # Channels exist before any client connects (a subscription sent right after a late
+        # advertisement can be refused by the server); a vehicle's own appear when it does.
+        for topic, name in (("/tf", fx.FRAME_TRANSFORMS), ("/scene", fx.SCENE_UPDATE), ("/path", fx.SCENE_UPDATE),
+                            ("/log", fx.LOG), ("/world", fx.SCENE_UPDATE)):
+            self.pub.channel(topic, name, fx.schema_bytes(name))
+        for topic in PLOT_TOPICS:
+            self.pub.channel(f"/{topic}", topic, _json_schema_cached(f"/{topic}"))
         self._thread = threading.Thread(target=self._run, name="foxglove-relay", daemon=True)
         self._thread.start()
 
@@ -156,6 +163,8 @@ class FleetRelay:
         v = self.vehicles.get(vid)
         if v is None:
             v = self.vehicles[vid] = _Vehicle(sc.VehicleScene(self.model, vid))
+            for topic in PLOT_TOPICS:
+                self.pub.channel(f"/{vid}/{topic}", topic, _json_schema_cached(f"/{topic}"))
             if self.focus is None:
                 self.focus = vid
             log.info("view: vehicle %s", vid)

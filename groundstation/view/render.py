@@ -9,12 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
+from onboard.frames import rotmat_from_quat
+
 
 def _rot(q: dict) -> np.ndarray:
-    x, y, z, w = q["x"], q["y"], q["z"], q["w"]
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    """A Foxglove quaternion {x, y, z, w} as a rotation matrix."""
+    return rotmat_from_quat(np.array([q["w"], q["x"], q["y"], q["z"]]))
 
 
 def _v(d: dict) -> np.ndarray:

@@ -42,10 +42,11 @@ def read_records(path: Path):
 
 def replay(path: Path, context, server, *, world=(), speed: float = 1.0, loop: bool = False,
            stop: threading.Event | None = None, duration_s: float | None = None,
-           subscribed: threading.Event | None = None) -> int:
+           subscribed: threading.Event | None = None, hold: bool = False, on_done=None) -> int:
     """Publish the log's messages; returns how many were published. Every channel is advertised
     first; with ``subscribed``, the replay starts once a client has subscribed (plus 0.5 s for
-    its other subscriptions)."""
+    its other subscriptions). At the end ``on_done()``; with ``hold`` the channels stay
+    advertised (the last world re-sent) until ``stop``."""
     from groundstation.view.live import Publisher
 
     stop = stop or threading.Event()
@@ -96,6 +97,12 @@ def replay(path: Path, context, server, *, world=(), speed: float = 1.0, loop: b
                     last_world_sent = time.monotonic()
                     pub.foxglove("/world", fx.SCENE_UPDATE, last_world, t_ns)
             if not loop:
-                return published
+                break
+        if on_done is not None:
+            on_done()
+        while hold and not stop.wait(WORLD_EVERY_S):
+            if last_world is not None:
+                pub.foxglove("/world", fx.SCENE_UPDATE, last_world, messages[-1][1])
+        return published
     finally:
         pub.close()

@@ -24,10 +24,12 @@ class FoxgloveClient:
                                    close_timeout=1.0, max_size=2**24)
         self.ws = self._connection.__enter__()
         self.accept = topics or (lambda topic: True)
-        self.channels: dict[int, dict] = {}
+        self.channels: dict[int, dict] = {}      # advertised now
+        self.advertised: dict[str, str] = {}     # topic -> schema name, of every channel ever advertised
         self._subs: dict[int, int] = {}
         self.server_info: dict | None = None
         self.bytes_rx = 0
+        self.resubscribed = 0
         self.messages = 0
 
     def _control(self, msg: dict) -> None:
@@ -38,12 +40,26 @@ class FoxgloveClient:
             new = []
             for ch in msg["channels"]:
                 self.channels[ch["id"]] = ch
+                self.advertised[ch["topic"]] = ch.get("schemaName", "")
                 if self.accept(ch["topic"]) and ch["id"] not in self._subs.values():
-                    sub_id = len(self._subs) + 1
+                    sub_id = max(self._subs, default=0) + 1
                     self._subs[sub_id] = ch["id"]
                     new.append({"id": sub_id, "channelId": ch["id"]})
             if new:
                 self.ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+        elif op == "status" and "unknown channel" in msg.get("message", ""):
+            # foxglove-sdk may refuse a subscription sent right after a channel's advertisement
+            # (a race in the server): subscribe to it again.
+            cid = int(msg["message"].rsplit(":", 1)[1])
+            for sub_id, c in list(self._subs.items()):
+                if c == cid:
+                    time.sleep(0.02)
+                    self.ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [sub_id]}))
+                    del self._subs[sub_id]
+                    new_id = max(self._subs, default=0) + 1 + sub_id
+                    self._subs[new_id] = cid
+                    self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": new_id, "channelId": cid}]}))
+            self.resubscribed += 1
         elif op == "unadvertise":
             for cid in msg.get("channelIds", []):
                 self.channels.pop(cid, None)

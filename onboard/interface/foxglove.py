@@ -7,9 +7,10 @@ frame is ``<vehicle_id>/body`` (FLU). Foxglove quaternions are {x, y, z, w}; our
 from __future__ import annotations
 
 import json
-import math
 from functools import lru_cache
 from pathlib import Path
+
+import numpy as np
 
 SCHEMA_FILE = Path(__file__).with_name("foxglove_schemas.json")
 WORLD_FRAME = "world"
@@ -52,10 +53,6 @@ def quat(q_wxyz=(1.0, 0.0, 0.0, 0.0)) -> dict:
     return {"x": x, "y": y, "z": z, "w": w}
 
 
-def yaw_quat(yaw_rad: float) -> dict:
-    return quat((math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)))
-
-
 def pose(pos=(0.0, 0.0, 0.0), q_wxyz=(1.0, 0.0, 0.0, 0.0)) -> dict:
     return {"position": vec(pos), "orientation": quat(q_wxyz)}
 
@@ -77,9 +74,15 @@ def sphere(pos, diameter_m: float, rgba) -> dict:
     return {"pose": pose(pos), "size": vec(diameter_m, diameter_m, diameter_m), "color": color(*rgba)}
 
 
+def points3(points) -> list[dict]:
+    """(N, 3) points as Foxglove Point3s, rounded to 0.1 mm (one numpy pass: long paths are cheap)."""
+    arr = np.round(np.asarray(points, dtype=float).reshape(-1, 3), 4)
+    return [{"x": x, "y": y, "z": z} for x, y, z in arr.tolist()]
+
+
 def line(points, rgba, thickness_px: float = 2.0, kind: int = LINE_STRIP) -> dict:
     return {"type": kind, "pose": pose(), "thickness": thickness_px, "scale_invariant": True,
-            "points": [vec(p) for p in points], "color": color(*rgba), "colors": [], "indices": []}
+            "points": points3(points), "color": color(*rgba), "colors": [], "indices": []}
 
 
 def text(pos, label: str, rgba=(1.0, 1.0, 1.0, 1.0), font_px: float = 14.0) -> dict:

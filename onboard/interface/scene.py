@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from onboard.frames import quat_from_rotmat, quat_from_yaw
 from onboard.interface import foxglove as fx
 
 MODULE_RGBA = (0.16, 0.17, 0.19, 1.0)
@@ -143,7 +144,8 @@ class VehicleScene:
                          texts=[fx.text((0.0, 0.0, 0.12), text)])
 
     def path_entity(self, t_ns: int, name: str, points: Iterable, rgba) -> dict:
-        pts = [p for p in points if all(math.isfinite(v) for v in p)]
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        pts = pts[np.isfinite(pts).all(axis=1)]
         return fx.entity(t_ns, f"{self.vehicle_id}/{name}", fx.WORLD_FRAME,
                          lines=[fx.line(pts, rgba)] if len(pts) >= 2 else [])
 
@@ -194,9 +196,7 @@ def opening_axes(normal_enu) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def axes_quat(n, u, v) -> tuple[float, float, float, float]:
     """[w, x, y, z] of the rotation whose columns are the box axes (n, u, v)."""
-    from onboard.control.trajectories.flatness import rot_to_quat
-
-    return tuple(float(x) for x in rot_to_quat(np.column_stack([n, u, v])[None])[0])
+    return tuple(float(x) for x in quat_from_rotmat(np.column_stack([n, u, v])))
 
 
 def opening_frame(t_ns: int, entity_id: str, centre, normal, width_m: float, height_m: float,
@@ -217,7 +217,7 @@ def opening_frame(t_ns: int, entity_id: str, centre, normal, width_m: float, hei
 
 def object_entity(t_ns: int, entity_id: str, shape: str, dims_m, pos_enu_m, yaw_rad: float = 0.0,
                   rgba=OBJECT_RGBA, label: str = "") -> dict:
-    q = (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))
+    q = quat_from_yaw(yaw_rad)
     texts = [fx.text(np.asarray(pos_enu_m, float) + (0, 0, dims_m[2] / 2 + 0.08), label)] if label else []
     if shape == "box":
         return fx.entity(t_ns, entity_id, cubes=[fx.cube(pos_enu_m, dims_m, rgba, q)], texts=texts)

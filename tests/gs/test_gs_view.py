@@ -92,7 +92,7 @@ def test_that_view_log_serves_a_recorded_flight_with_foxglove_schemas_over_webso
             c.run(lambda topic, t, payload, rx: got.setdefault(topic, []).append(json.loads(payload)),
                   lambda: "/log" in got or time.monotonic() > end)
             assert c.server_info["metadata"]["fg-library"].startswith("foxglove-sdk-python")
-            schemas = {ch["topic"]: ch["schemaName"] for ch in c.channels.values()}
+            schemas = c.advertised
     finally:
         view.stop()
     assert schemas["/tf"] == fx.FRAME_TRANSFORMS and schemas["/scene"] == fx.SCENE_UPDATE

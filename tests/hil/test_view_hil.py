@@ -56,9 +56,8 @@ def _client(url: str, got: dict, stop: threading.Event) -> None:
         got["topics"].add(topic)
 
     with FoxgloveClient(url) as c:
-        got["schemas"] = c.channels
+        got["schemas"] = c.advertised
         c.run(on_message, stop.is_set)
-        got["schemas"] = {ch["topic"]: ch["schemaName"] for ch in c.channels.values()}
 
 
 @pytest.fixture(scope="module")
