@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import msgspec
 import numpy as np
@@ -34,7 +35,9 @@ from onboard.frames import rot_z, rotmat_from_quat  # pure math (one home); the 
 from onboard.interface.catalogue import PayloadObject, default_catalogue, shape_inertia
 from onboard.interface.missionfile import read_toml
 from onboard.model import GRAVITY_M_S2, Payload, VehicleModel
-from sim.plant import Plant, PlantConfig
+
+if TYPE_CHECKING:   # the plant (and casadi under it) only where a plant is made: the world's
+    from sim.plant import Plant, PlantConfig   # geometry is read by ringrotor-gs view --world too
 
 WORLDS_DIR = Path(__file__).with_name("worlds")
 SCHEMA_VERSION = 1
@@ -376,6 +379,8 @@ class World:
     def make_plant(self, plant_config: PlantConfig | None = None, initial_pos_enu_m=(0.0, 0.0, 0.0),
                    initial_size_m: float | None = None) -> Plant:
         """A plant whose size follows :class:`ObstructableServo` (so captures stall it)."""
+        from sim.plant import Plant, PlantConfig
+
         cfg = plant_config or PlantConfig()
         size0 = self.model.size_max_m if initial_size_m is None else initial_size_m
         self.servo = ObstructableServo(self.model, cfg, size0)
