@@ -13,6 +13,7 @@ COMMANDS = {
         "hil": "sim.bench.hil|60 s HIL flight: jitter, deadline misses, latency, CPU",
         "zenoh": "sim.bench.zenoh|mission round trip and telemetry throughput over Zenoh",
         "soak": "sim.bench.soak|repeat HIL missions for N minutes: memory, CPU, misses, reconnects",
+        "uart": "sim.bench.uart|the onboard link on a baud-shaped pty vs UDP: load %, latency",
     },
 }
 

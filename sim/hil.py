@@ -128,6 +128,7 @@ class RigConfig:
     autostart: str = "none"
     exit_when_done: bool = False
     duration_s: float | None = None
+    serial_baud: int | None = None           # the onboard link on a baud-shaped pty (serial URL), not UDP
 
 
 class HilRig:
@@ -178,6 +179,11 @@ class HilRig:
             argv += ["--world", c.world]
         mixer = c.mixer or ("passthrough" if c.offboard_mode == "motors" else "airframe")
         argv += ["--autopilot", c.autopilot, "--mixer", mixer]
+        mavlink_url = f"udpin:127.0.0.1:{onboard_port}"
+        if c.serial_baud:
+            tty_link = self.workdir / f"tty_{c.vehicle_id}"   # as /dev/ttyTHS1 on the Jetson
+            argv += ["--onboard-serial-baud", str(c.serial_baud), "--onboard-serial-link", str(tty_link)]
+            mavlink_url = f"serial:{tty_link}:{c.serial_baud}"
         self.sim = self._spawn(f"sim_{c.vehicle_id}", argv)
         status = self._wait(lambda: self._read(self.sim_status_path), ready_timeout_s, "the sim vehicle", self.sim)
         if c.servo_board != "none":
@@ -186,7 +192,7 @@ class HilRig:
         self.gcs_port = status["links"]["gcs"]["target"][1] if "links" in status else None
         service_cfg = {
             "schema_version": 1, "vehicle_id": c.vehicle_id,
-            "mavlink": {"url": f"udpin:127.0.0.1:{onboard_port}", "offboard_mode": c.offboard_mode,
+            "mavlink": {"url": mavlink_url, "offboard_mode": c.offboard_mode,
                         "px4_mixer": mixer},
             "servo": {"url": status.get("servo_pty") or "/dev/null", "enabled": c.servo_board != "none"},
             "control": {"controller": c.controller},

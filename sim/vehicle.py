@@ -109,6 +109,13 @@ class SimVehicle:
         key = c.signing.key()
         for link_id, (name, port, target) in enumerate((("onboard", m.onboard_bind_port, m.onboard_target),
                                                         ("gcs", m.gcs_bind_port, m.gcs_target))):
+            if name == "onboard" and m.onboard_serial_baud:
+                from sim.autopilot.uart import PtyEndpoint
+
+                self.endpoints[name] = PtyEndpoint(name, m.onboard_serial_baud, m.system_id, m.component_id,
+                                                   self.faults, key, link_id, c.signing.allow_unsigned,
+                                                   m.onboard_serial_tx_buffer_bytes, m.onboard_serial_link or None)
+                continue
             try:
                 self.endpoints[name] = UdpEndpoint(name, m.bind_host, port, parse_target(target), m.system_id,
                                                    m.component_id, self.faults, key, link_id, c.signing.allow_unsigned)
@@ -141,8 +148,9 @@ class SimVehicle:
     # ------------------------------------------------------------------ loop
     def describe(self) -> str:
         parts = [self.autopilot.fw.describe()]
-        parts += [f"{n} udp {self.cfg.mavlink.bind_host}:{ep.local_port} -> {ep.target[0]}:{ep.target[1]}"
-                 for n, ep in self.endpoints.items()]
+        parts += [f"{n} pty {ep.link_path or ep.pty_path} at {ep.baud} baud" if hasattr(ep, "pty_path") else
+                  f"{n} udp {self.cfg.mavlink.bind_host}:{ep.local_port} -> {ep.target[0]}:{ep.target[1]}"
+                  for n, ep in self.endpoints.items()]
         if self.board is not None:
             parts.append(f"servo board {self.board.kind} on pty {self.board.pty_path}")
         return "; ".join(parts)
@@ -250,7 +258,9 @@ class SimVehicle:
             "pid": os.getpid(),
             "t_s": round(self.steps * self.dt_s, 4),
             "links": {n: {"bind": [self.cfg.mavlink.bind_host, ep.local_port], "target": list(ep.target),
-                          "peer": list(ep.peer) if ep.peer else None} for n, ep in self.endpoints.items()},
+                          "peer": list(ep.peer) if ep.peer else None,
+                          **({"uart": ep.uart_status()} if hasattr(ep, "uart_status") else {})}
+                      for n, ep in self.endpoints.items()},
             "servo_pty": getattr(self.board, "pty_path", None),
             "servo_board": self.board.kind if self.board is not None else "none",   # what runs, never "auto"
             "armed": ap.armed,
@@ -312,6 +322,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--onboard-bind-port", type=int, help="local port for the onboard link (0 = ephemeral)")
     p.add_argument("--gcs-bind-port", type=int, help="local port for the ground-station link (0 = ephemeral)")
     p.add_argument("--duration-s", type=float, help="stop after this much sim time")
+    p.add_argument("--onboard-serial-baud", type=int, metavar="BAUD",
+                   help="serve the onboard link on a pty shaped to BAUD (8N1) instead of UDP, e.g. 921600")
+    p.add_argument("--onboard-serial-link", metavar="PATH", help="symlink to that pty (e.g. ./ttyTHS1)")
     p.add_argument("--autopilot", choices=["px4-1.13", "px4-1.15", "ardupilot-4.5"],
                    help="firmware profile: version, parameters, offboard rules (default: the config's "
                         "autopilot.profile, px4-1.13)")
@@ -330,6 +343,12 @@ def config_with_overrides(args) -> SimVehicleConfig:
         changes["onboard_target"] = args.onboard_url or f"127.0.0.1:{args.onboard_port}"
     if args.gcs_url or args.gcs_port:
         changes["gcs_target"] = args.gcs_url or f"127.0.0.1:{args.gcs_port}"
+    if getattr(args, "onboard_serial_baud", None) is not None:
+        if args.onboard_serial_baud <= 0:
+            raise ConfigError(f"--onboard-serial-baud must be positive, got {args.onboard_serial_baud}")
+        changes["onboard_serial_baud"] = args.onboard_serial_baud
+    if getattr(args, "onboard_serial_link", None):
+        changes["onboard_serial_link"] = args.onboard_serial_link
     if args.onboard_bind_port is not None:
         changes["onboard_bind_port"] = args.onboard_bind_port
     if args.gcs_bind_port is not None:

@@ -100,6 +100,10 @@ class MavlinkCfg(_S):
     bind_host: str = "127.0.0.1"
     onboard_bind_port: Port = 0               # 0: an ephemeral port (reported in the status file)
     gcs_bind_port: Port = 0
+    # > 0: the onboard link is a pty shaped to this baud rate (sim/autopilot/uart.py), not UDP
+    onboard_serial_baud: Annotated[int, msgspec.Meta(ge=0, le=12_000_000)] = 0
+    onboard_serial_tx_buffer_bytes: Annotated[int, msgspec.Meta(ge=280, le=1_048_576)] = 4096
+    onboard_serial_link: str = ""             # symlink to the pty (the service's serial URL path)
     onboard_streams: dict[str, float] = msgspec.field(default_factory=_default_onboard_streams)
     gcs_streams: dict[str, float] = msgspec.field(default_factory=_default_gcs_streams)
 

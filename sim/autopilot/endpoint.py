@@ -77,6 +77,19 @@ class UdpEndpoint:
     def __init__(self, name: str, bind_host: str, bind_port: int, target: tuple[str, int], system_id: int,
                  component_id: int, faults: FaultSchedule, signing_key: bytes | None = None, link_id: int = 0,
                  unsigned_rules: list[UnsignedRule] = ()):
+        self._init_common(name, target, system_id, component_id, faults, signing_key, link_id, unsigned_rules)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((bind_host, bind_port))
+        except OSError:
+            self.sock.close()
+            raise
+        self.sock.setblocking(False)
+        self.local_port = self.sock.getsockname()[1]
+
+    def _init_common(self, name, target, system_id, component_id, faults, signing_key, link_id,
+                     unsigned_rules) -> None:
+        """Everything but the transport (shared with :class:`sim.autopilot.uart.PtyEndpoint`)."""
         self.name = name
         self.target = target
         self.peer: tuple[str, int] | None = None
@@ -93,14 +106,6 @@ class UdpEndpoint:
             s.link_id = link_id
             s.timestamp = signing_timestamp_now()
             s.allow_unsigned_callback = lambda _mav, _msgid: True  # decided per message in _accept
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.sock.bind((bind_host, bind_port))
-        except OSError:
-            self.sock.close()
-            raise
-        self.sock.setblocking(False)
-        self.local_port = self.sock.getsockname()[1]
         self._rx_delayed: list = []
         self._tx_delayed: list = []
         self._order = itertools.count()
@@ -133,16 +138,24 @@ class UdpEndpoint:
             log.debug("%s: send failed: %s", self.name, exc)
 
     # ---------------------------------------------------------------- receive
-    def poll(self, now_s: float) -> list[tuple[object, tuple[str, int]]]:
-        """Read pending datagrams; return (message, sender) pairs after injected rx faults."""
+    def _receive(self, now_s: float) -> list[tuple[bytes, tuple[str, int]]]:
+        """(datagram, sender) pairs waiting on the socket (at most MAX_DATAGRAMS_PER_POLL)."""
+        out = []
         for _ in range(MAX_DATAGRAMS_PER_POLL):
             try:
-                data, addr = self.sock.recvfrom(65535)
+                out.append(self.sock.recvfrom(65535))
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as exc:  # ICMP port unreachable from an earlier send
                 log.debug("%s: recv failed: %s", self.name, exc)
-                continue
+        return out
+
+    def _decode(self, data: bytes) -> list:
+        return parse_datagram(self.mav, data)
+
+    def poll(self, now_s: float) -> list[tuple[object, tuple[str, int]]]:
+        """Read pending datagrams; return (message, sender) pairs after injected rx faults."""
+        for data, addr in self._receive(now_s):
             self.stats.rx_packets += 1
             fate = self._faults.packet_fate(self.name, "rx", now_s)
             if fate is DROP:
@@ -165,7 +178,7 @@ class UdpEndpoint:
     def _parse(self, data: bytes) -> list:
         s = self.stats
         try:
-            msgs = parse_datagram(self.mav, data)
+            msgs = self._decode(data)
         except DatagramTooLarge:
             s.rx_oversized += 1
             return []

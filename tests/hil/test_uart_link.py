@@ -1,0 +1,53 @@
+"""The onboard link over the wire the real vehicle has: the sim autopilot serves MAVLink on a pty
+shaped to 921600 baud (sim/autopilot/uart.py) and the service connects with a serial URL, as on
+the Jetson; it flies the built-in sequence. The link's load and queueing latency are measured."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from sim.hil import HilRig, RigConfig
+
+pytestmark = pytest.mark.hil
+
+BAUD = 921600
+
+
+def test_that_the_service_flies_the_builtin_sequence_over_a_921600_baud_serial_link(tmp_path):
+    from onboard.service.flightlog import read_flight_log
+
+    # The LQR keeps the service's CPU low on a shared 2-core machine: a starved reader thread lets
+    # the 4 KB tty buffer overflow, as on the Jetson (bytes lost at the receiver, counted).
+    cfg = RigConfig(workdir=tmp_path / "rig", zenoh=False, servo_board="shared-lib", autostart="builtin",
+                    controller="lqr", exit_when_done=True, duration_s=150, serial_baud=BAUD)
+    with HilRig(cfg) as rig:
+        loads = []
+        while rig.service.alive():
+            uart = rig.sim_status()["links"]["onboard"]["uart"]
+            if uart["load"]["tx_pct"] is not None and rig.sim_status()["armed"]:
+                loads.append((uart["load"]["tx_pct"], uart["load"]["rx_pct"]))
+            time.sleep(0.5)
+        assert rig.service.proc.returncode == 0, rig.service.output()
+        final = rig.sim_status()
+    assert "serial:" in rig.service.output(None) and f":{BAUD}" in rig.service.output(None)
+    uart = final["links"]["onboard"]["uart"]
+    assert uart["baud"] == BAUD and uart["tx_dropped_full"] == 0
+    assert final["links"]["onboard"]["peer"] is not None and not final["crashed"] and final["on_ground"]
+    tx, rx = np.array(loads).T
+    print(f"921600 baud: load autopilot->onboard median {np.median(tx):.1f} % (max {tx.max():.1f}), "
+          f"onboard->autopilot median {np.median(rx):.1f} %; TX latency {uart['tx_latency_ms']}")
+    # the default streams (100 Hz ODOMETRY, position, attitude; 50 Hz IMU; status) fit with room
+    assert 20.0 < np.median(tx) < 70.0 and 2.0 < np.median(rx) < 20.0
+    assert uart["tx_latency_ms"]["p99"] < 15.0
+    print(f"bytes lost at the receiver (tty buffer full): {uart['lost_at_receiver_bytes']} of {uart['tx_bytes']}")
+    assert uart["lost_at_receiver_bytes"] < 0.01 * uart["tx_bytes"]   # the reader kept up
+    service = rig.service_status()
+    assert service["mission"] == "completed" and service["state_dropouts"] == 0
+    log = read_flight_log(rig.flight_logs()[-1])
+    flying = np.array([m.get("phase") == "flying" for m in log["/commands"].messages])
+    err = np.linalg.norm(log["/state"].array("pos_enu_m") - log["/reference"].array("pos_enu_m"), axis=1)[flying]
+    # A loose bound: on a loaded machine the sim falls behind real time and the reference runs
+    # ahead of it (tests/hil/test_service_flight.py holds the tight tracking bounds).
+    assert flying.sum() > 2000 and np.mean(err) < 0.5 and np.max(err) < 1.5, (np.mean(err), np.max(err))
