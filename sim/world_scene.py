@@ -51,29 +51,19 @@ def add_world_to_log(log_path: str | Path, world_path: str | Path) -> int:
     import json
     import os
 
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
     from mcap.writer import CompressionType, Writer
 
+    from onboard.service.flightlog import read_records
+
     log_path = Path(log_path)
-    schemas, channels, messages = {}, {}, []
-    with open(log_path, "rb") as f:
-        try:
-            for rec in StreamReader(f, record_size_limit=256 * 2**20).records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    messages.append(rec)
-        except Exception:  # noqa: BLE001 - a log cut by a kill: keep what was read
-            pass
+    schemas, channels, messages = read_records(log_path)
     world_cid = next((cid for cid, ch in channels.items() if ch.topic == "/world"), None)
     if world_cid is None or not messages:
         return 0
     from sim.world import load_world
 
-    entities = world_entities(load_world(world_path), messages[0].log_time)
+    t0_ns = messages[0][1]
+    entities = world_entities(load_world(world_path), t0_ns)
     tmp = log_path.with_name(log_path.name + ".tmp")
     with open(tmp, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
@@ -81,15 +71,13 @@ def add_world_to_log(log_path: str | Path, world_path: str | Path) -> int:
         sid = {old: w.register_schema(s.name, s.encoding, s.data) for old, s in schemas.items()}
         cid = {old: w.register_channel(c.topic, c.message_encoding, sid.get(c.schema_id, 0), c.metadata)
                for old, c in channels.items()}
-        first = fx.scene_update(entities)
-        w.add_message(cid[world_cid], messages[0].log_time, json.dumps(first).encode(), messages[0].log_time, 0)
-        for m in messages:
-            data = m.data
-            if m.channel_id == world_cid:
+        w.add_message(cid[world_cid], t0_ns, json.dumps(fx.scene_update(entities)).encode(), t0_ns, 0)
+        for channel_id, t_ns, data in messages:
+            if channel_id == world_cid:
                 msg = json.loads(data)
                 msg["entities"] = msg.get("entities", []) + entities
                 data = json.dumps(msg).encode()
-            w.add_message(cid[m.channel_id], m.log_time, data, m.publish_time, m.sequence)
+            w.add_message(cid[channel_id], t_ns, data, t_ns, 0)
         w.finish()
     os.replace(tmp, log_path)
     return len(messages) + 1

@@ -165,7 +165,7 @@ def _rewrite(messages, schemas, channels, keep, path: Path, chunk_s: float = 0.5
 def log_size(path: Path) -> dict:
     import tempfile
 
-    from groundstation.view.replay import read_records
+    from onboard.service.flightlog import read_records
 
     schemas, channels, messages = read_records(path)
     if not messages:

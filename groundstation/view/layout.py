@@ -9,7 +9,6 @@ serves both. ``python -m groundstation.view.layout`` rewrites the file; ``--chec
 """
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import sys
@@ -103,17 +102,9 @@ def topics_used(layout: dict) -> set[str]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m groundstation.view.layout", description=__doc__.split("\n")[0])
-    p.add_argument("--check", action="store_true", help="exit 1 when the committed layout differs")
-    args = p.parse_args(argv)
-    text = json.dumps(build(), indent=1) + "\n"
-    if args.check:
-        same = LAYOUT_FILE.read_text() == text
-        print(f"{LAYOUT_FILE}: {'up to date' if same else 'DIFFERS'}")
-        return 0 if same else 1
-    LAYOUT_FILE.write_text(text)
-    print(f"wrote {LAYOUT_FILE}")
-    return 0
+    from groundstation.view.schemagen import generated_file_main
+
+    return generated_file_main("python -m groundstation.view.layout", __doc__, LAYOUT_FILE, build, argv)
 
 
 if __name__ == "__main__":

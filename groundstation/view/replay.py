@@ -14,30 +14,10 @@ import time
 from pathlib import Path
 
 from onboard.interface import foxglove as fx
+from onboard.service.flightlog import read_records
 
 log = logging.getLogger(__name__)
 WORLD_EVERY_S = 2.0
-
-
-def read_records(path: Path):
-    """(schemas by id, channels by id, [(channel id, log_time_ns, data)]) of an MCAP file."""
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
-
-    schemas, channels, messages = {}, {}, []
-    with open(path, "rb") as f:
-        try:
-            for rec in StreamReader(f, record_size_limit=256 * 2**20).records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    messages.append((rec.channel_id, rec.log_time, rec.data))
-        except Exception as exc:  # noqa: BLE001 - a cut tail: serve what was read
-            log.info("%s ends early: %s", path, exc or type(exc).__name__)
-    messages.sort(key=lambda m: m[1])
-    return schemas, channels, messages
 
 
 def replay(path: Path, context, server, *, world=(), speed: float = 1.0, loop: bool = False,

@@ -174,18 +174,24 @@ def derive() -> dict:
     return out
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m groundstation.view.schemagen", description=__doc__.split("\n")[0])
+def generated_file_main(prog: str, doc: str, path: Path, make, argv=None) -> int:
+    """The command of a file generated from foxglove-sdk: write it, or ``--check`` it (exit 1
+    when the committed file differs)."""
+    p = argparse.ArgumentParser(prog=prog, description=doc.split("\n")[0])
     p.add_argument("--check", action="store_true", help="exit 1 when the committed file differs")
     args = p.parse_args(argv)
-    text = json.dumps(derive(), indent=1) + "\n"
+    text = json.dumps(make(), indent=1) + "\n"
     if args.check:
-        same = Path(SCHEMA_FILE).read_text() == text
-        print(f"{SCHEMA_FILE}: {'up to date' if same else 'DIFFERS from foxglove-sdk'}")
+        same = Path(path).read_text() == text
+        print(f"{path}: {'up to date' if same else 'DIFFERS from what foxglove-sdk gives'}")
         return 0 if same else 1
-    Path(SCHEMA_FILE).write_text(text)
-    print(f"wrote {SCHEMA_FILE}")
+    Path(path).write_text(text)
+    print(f"wrote {path}")
     return 0
+
+
+def main(argv=None) -> int:
+    return generated_file_main("python -m groundstation.view.schemagen", __doc__, SCHEMA_FILE, derive, argv)
 
 
 if __name__ == "__main__":

@@ -299,3 +299,25 @@ def read_flight_log(path: str | Path, topics: Iterable[str] | None = None) -> Fl
         except Exception as exc:  # a cut record or chunk: keep what was read before it
             log.info("flight log %s ends early: %s", path, exc or type(exc).__name__)
     return FlightLog(path, found, truncated=not complete)
+
+
+def read_records(path: str | Path):
+    """The raw records of an MCAP file: (schemas by id, channels by id, [(channel id,
+    log_time_ns, data bytes)] in log-time order), up to a cut tail (replays and rewrites)."""
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas, channels, messages = {}, {}, []
+    with open(path, "rb") as f:
+        try:
+            for rec in StreamReader(f, record_size_limit=256 * 2**20).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message):
+                    messages.append((rec.channel_id, rec.log_time, rec.data))
+        except Exception as exc:  # noqa: BLE001 - a cut record or chunk: keep what was read before it
+            log.info("%s ends early: %s", path, exc or type(exc).__name__)
+    messages.sort(key=lambda m: m[1])
+    return schemas, channels, messages
