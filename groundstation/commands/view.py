@@ -33,6 +33,16 @@ def port_number(text: str) -> int:
     return value
 
 
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1: {text!r}")
+    return value
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     common.add_common(p)
     p.add_argument("--port", type=port_number, default=8765, help="WebSocket port (default 8765; 0: any free)")
@@ -48,7 +58,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--snapshot", type=Path, metavar="PNG", help="with --log: draw the scene to a PNG and exit")
     p.add_argument("--duration-s", type=common.positive_float, help="stop after this long")
     p.add_argument("--bench", action="store_true", help="measure the live relay's CPU cost and exit")
-    p.add_argument("--vehicles", type=int, default=10, help="--bench: synthetic vehicles (default 10)")
+    p.add_argument("--vehicles", type=positive_int, default=10, help="--bench: synthetic vehicles (default 10)")
     p.add_argument("--rate-hz", type=common.positive_float, default=50.0,
                    help="--bench: telemetry rate per vehicle (default 50)")
 

@@ -19,7 +19,6 @@ from sim.hil import REPO_ROOT, Proc, free_port
 
 
 def test_that_the_committed_foxglove_schemas_are_derived_from_the_installed_sdk():
-    pytest.importorskip("foxglove")
     from groundstation.view.schemagen import derive
 
     committed = json.loads(fx.SCHEMA_FILE.read_text())
@@ -30,7 +29,6 @@ def test_that_the_committed_foxglove_schemas_are_derived_from_the_installed_sdk(
 
 
 def test_that_the_layout_is_the_generated_one_and_reads_only_topics_that_logs_and_the_live_view_serve():
-    pytest.importorskip("foxglove")
     from groundstation.view.layout import LAYOUT_FILE, build, topics_used
     from groundstation.view.live import PLOT_TOPICS
     from onboard.service.flightlog import CHANNELS, FOXGLOVE_CHANNELS
@@ -49,6 +47,31 @@ def test_that_view_refuses_a_network_bind_without_allow_insecure_and_opens_nothi
                          cwd=REPO_ROOT, capture_output=True, text=True, timeout=30)
     assert res.returncode == 2
     assert res.stderr.count("\n") == 1 and "--allow-insecure" in res.stderr, res.stderr
+
+
+def conforms(value, schema: dict, where: str = "$") -> list[str]:
+    """Where ``value`` breaks a (Foxglove-style) JSON Schema: types, required keys, consts."""
+    if "oneOf" in schema:
+        return [] if any(value == o.get("const") for o in schema["oneOf"]) else [f"{where}: {value!r} not allowed"]
+    kind = schema.get("type")
+    if kind == "object":
+        if not isinstance(value, dict):
+            return [f"{where}: not an object"]
+        errs = [f"{where}: missing {k}" for k in schema.get("required", []) if k not in value]
+        for k, sub in schema.get("properties", {}).items():
+            if k in value:
+                errs += conforms(value[k], sub, f"{where}.{k}")
+        return errs
+    if kind == "array":
+        if not isinstance(value, list):
+            return [f"{where}: not an array"]
+        return [e for i, v in enumerate(value) for e in conforms(v, schema["items"], f"{where}[{i}]")]
+    checks = {"number": (int, float), "integer": (int,), "string": (str,), "boolean": (bool,)}
+    if kind in checks and (not isinstance(value, checks[kind]) or (kind != "boolean" and isinstance(value, bool))):
+        return [f"{where}: {value!r} is not a {kind}"]
+    if "minimum" in schema and value < schema["minimum"]:
+        return [f"{where}: {value!r} below {schema['minimum']}"]
+    return []
 
 
 def _record(path, steps: int = 80) -> None:
@@ -72,8 +95,6 @@ def _record(path, steps: int = 80) -> None:
 
 
 def test_that_view_log_serves_a_recorded_flight_with_foxglove_schemas_over_websocket(tmp_path):
-    pytest.importorskip("foxglove")
-    pytest.importorskip("websockets")
     from groundstation.view.wsclient import FoxgloveClient
 
     log_path = tmp_path / "flight.mcap"
@@ -101,3 +122,9 @@ def test_that_view_log_serves_a_recorded_flight_with_foxglove_schemas_over_webso
     assert got["/tf"][0]["transforms"][0]["child_frame_id"] == "rr7/body" and np.all(np.diff(xs) > 0)
     assert any(e["id"] == "world/frame/frame" for e in got["/world"][-1]["entities"])   # the --world hole
     assert got["/log"][0]["level"] == fx.ERROR and "a test fault" in got["/log"][0]["message"]
+    # every message of the 3D scene is what Foxglove's schema asks for
+    fox = json.loads(fx.SCHEMA_FILE.read_text())
+    for topic, name in (("/tf", fx.FRAME_TRANSFORMS), ("/scene", fx.SCENE_UPDATE), ("/path", fx.SCENE_UPDATE),
+                        ("/world", fx.SCENE_UPDATE), ("/log", fx.LOG)):
+        errors = [e for msg in got[topic] for e in conforms(msg, fox[name])]
+        assert not errors, (topic, errors[:5])

@@ -17,8 +17,6 @@ import pytest
 from sim.hil import REPO_ROOT, HilRig, Proc, RigConfig, free_port
 
 pytestmark = pytest.mark.hil
-pytest.importorskip("foxglove")
-pytest.importorskip("websockets")
 
 MISSION = ('schema_version = 1\nmission_id = "view"\n'
            '[[steps]]\ntype = "takeoff"\naltitude_m = 0.8\n'
