@@ -144,6 +144,7 @@ class HilRig:
         self.zenoh_endpoint: str | None = None
         self.sim_status_path = self.workdir / f"sim_{cfg.vehicle_id}.json"
         self.service_status_path = self.workdir / f"service_{cfg.vehicle_id}.json"
+        self.truth_log_path = self.workdir / f"truth_{cfg.vehicle_id}.csv"   # the sim's true pose, for the judge
         self.log_dir = self.workdir / "logs"
 
     # ------------------------------------------------------------ lifecycle
@@ -174,7 +175,8 @@ class HilRig:
         sim_cfg_path = self.workdir / f"sim_{c.vehicle_id}.toml"
         sim_cfg_path.write_text(toml_dump(sim_cfg))
         argv = [sys.executable, "-m", "sim.cli", "vehicle", "--config", str(sim_cfg_path), "--status-file",
-                str(self.sim_status_path), "--onboard-port", str(onboard_port), "--gcs-port", str(free_port())]
+                str(self.sim_status_path), "--onboard-port", str(onboard_port), "--gcs-port", str(free_port()),
+                "--truth-log", str(self.truth_log_path)]
         if c.world:
             argv += ["--world", c.world]
         mixer = c.mixer or ("passthrough" if c.offboard_mode == "motors" else "airframe")
@@ -255,6 +257,13 @@ class HilRig:
 
     def service_status(self) -> dict | None:
         return self._read(self.service_status_path)
+
+    def truth(self):
+        """The sim's true trajectory so far (:class:`sim.truth_log.TruthTrack`): tests and benches
+        judge tracking with it; the onboard service never sees it."""
+        from sim.truth_log import read_truth_log
+
+        return read_truth_log(self.truth_log_path)
 
     def gs(self, *args: str, timeout_s: float = 300.0) -> subprocess.CompletedProcess:
         """Run ``ringrotor-gs ARGS --zenoh-connect <the service's endpoint>``."""

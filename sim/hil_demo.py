@@ -102,10 +102,15 @@ def run_builtin_sequence(workdir: Path, plots: bool) -> dict:
         rc = rig.service.wait(180)
         sim = rig.sim_status()
         logs = rig.flight_logs()
+    from sim.truth_log import tracking_error_m
+
+    truth = rig.truth()   # complete: the sim closed it
     flog = read_flight_log(logs[-1])
     flying = np.array([m.get("phase") == "flying" for m in flog["/commands"].messages])
-    err = np.linalg.norm(flog["/state"].array("pos_enu_m") - flog["/reference"].array("pos_enu_m"), axis=1)
+    # the sim's true position against the service's reference (not the service's estimate)
+    err = tracking_error_m(truth, flog["/reference"].t_s, flog["/reference"].array("pos_enu_m"))
     err = err[flying[: len(err)]]
+    err = err[np.isfinite(err)]
     result = {"experiment": "builtin", "exit_code": rc, "ok": rc == 0 and not sim.get("crashed"),
               "crashed": sim.get("crashed"), "wall_s": time.monotonic() - t0, "log": str(logs[-1]),
               "servo_board": sim.get("servo_board"),

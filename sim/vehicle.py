@@ -57,9 +57,12 @@ def open_servo_board(kind: str):
 class SimVehicle:
     """Owns every part of the simulated vehicle; single-threaded loop. Use as a context manager."""
 
-    def __init__(self, config: SimVehicleConfig, status_file: str | Path | None = None):
+    def __init__(self, config: SimVehicleConfig, status_file: str | Path | None = None,
+                 truth_log: str | Path | None = None):
         self.cfg = config
         self.status_file = Path(status_file) if status_file else None
+        self.truth_log_path = Path(truth_log) if truth_log else None
+        self.truth_log = None   # sim/truth_log.py: the true pose for the judge (tests, benches)
         self.model = VehicleModel.default()
         self.dt_s = 1.0 / config.sim.physics_rate_hz
         self.board = None
@@ -87,6 +90,10 @@ class SimVehicle:
 
     def _open(self) -> None:
         c = self.cfg
+        if self.truth_log_path is not None:
+            from sim.truth_log import TruthLogWriter
+
+            self.truth_log = TruthLogWriter(self.truth_log_path, self.dt_s)
         self.board = open_servo_board(c.sim.servo_board)
         size_source = None
         if self.board is not None:
@@ -134,6 +141,8 @@ class SimVehicle:
     def close(self) -> None:
         if self.status_file is not None and self.steps:
             self._write_status(stopped=True)
+        if self.truth_log is not None:
+            self.truth_log.close()
         for ep in self.endpoints.values():
             ep.close()
         if self.board is not None:
@@ -165,6 +174,8 @@ class SimVehicle:
             if duration_s is not None and self.steps * self.dt_s >= duration_s:
                 break
             self.tick()
+            if self.truth_log is not None:
+                self.truth_log.record(self.steps, self.steps * self.dt_s, self.plant.state)
             if self.steps % status_every == 0 and self.status_file is not None:
                 self._write_status()
             deadline = t0 + self.steps * self.dt_s
@@ -331,6 +342,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mixer", choices=["airframe", "passthrough"],
                    help="px4-1.13 group-0 mixer: airframe (roll/pitch/yaw/thrust, the default) or passthrough "
                         "(per-motor commands, what offboard_mode motors needs)")
+    p.add_argument("--truth-log", metavar="FILE", help="write the true pose at 100 Hz here (CSV, host monotonic "
+                                                       "clock; for tests and benches, sim/truth_log.py)")
 
 
 def config_with_overrides(args) -> SimVehicleConfig:
@@ -375,7 +388,7 @@ def config_with_overrides(args) -> SimVehicleConfig:
 
 def run(args) -> int:
     cfg = config_with_overrides(args)
-    with SimVehicle(cfg, args.status_file) as vehicle:
+    with SimVehicle(cfg, args.status_file, args.truth_log) as vehicle:
         previous = {s: signal.signal(s, lambda *_: vehicle.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             print(f"ringrotor-sim vehicle: {vehicle.describe()}", flush=True)

@@ -10,7 +10,9 @@ samples CPU and memory of every process with psutil. The loop figures come from 
 - sensor-to-command latency: the service's state receive → command sent, and the sim-side
   delay of the state (its stamp → receive, above the smallest seen: the clocks' offset is
   unknown, so this is the variable part only);
-- CPU (% of one core) and RSS per process.
+- CPU (% of one core) and RSS per process;
+- tracking error: the sim's TRUE position (its truth log, sim/truth_log.py) against the
+  service's reference (``estimate_error_m``: the service's own estimate, for comparison).
 
 Writes results/bench_hil.json, results/bench_hil.png (period histogram, latency CDF) and keeps
 the run (process logs, MCAP) in results/bench_hil/. Exit 1 when the mission did not complete.
@@ -365,9 +367,24 @@ def _in(rows: list[dict], t0: float, t1: float) -> list[dict]:
 
 
 def _tracking(state: list[dict], ref: list[dict]) -> dict:
+    """The service's own estimate against its reference (for comparison only)."""
     ref_by_t = {r["t_s"]: r["pos_enu_m"] for r in ref}
     err = [math.dist(s["pos_enu_m"], ref_by_t[s["t_s"]]) for s in state if s["t_s"] in ref_by_t]
     return {"mean": float(np.mean(err)), "max": float(np.max(err))} if err else {"mean": None, "max": None}
+
+
+def truth_tracking(truth, ref: list[dict]) -> dict:
+    """The sim's TRUE position (its truth log) against the service's reference at the same
+    instants: the tracking error the bench reports. ``covered``: the fraction of reference rows
+    the truth log spans (the rest are left out)."""
+    from sim.truth_log import tracking_error_m
+
+    if not ref or not len(truth):
+        return {"mean": None, "max": None, "covered": 0.0, "source": "sim truth"}
+    err = tracking_error_m(truth, np.array([r["t_s"] for r in ref]), np.array([r["pos_enu_m"] for r in ref]))
+    ok = np.isfinite(err)
+    return {"mean": float(np.mean(err[ok])) if ok.any() else None, "max": float(np.max(err[ok])) if ok.any() else None,
+            "covered": float(ok.mean()), "source": "sim truth"}
 
 
 def measure_flight(args) -> dict:
@@ -397,6 +414,7 @@ def measure_flight(args) -> dict:
             logs = rig.flight_logs()
         finally:
             rig.close()
+        truth = rig.truth()
         wanted = ("/solver", "/commands", "/links", "/state", "/reference")
         topics = {t: read.messages for t, read in read_flight_log(logs[-1], wanted).topics.items()}
         update(1.0, "bench hil: done")
@@ -410,7 +428,8 @@ def measure_flight(args) -> dict:
         "loop": loop_figures(_in(topics["/solver"], t0, t1)),
         "sim_state_age_ms": {"estimator_latency": 1e3 * EstimateCfg().latency_s,   # configured, constant
                              "delay_above_running_min": distribution(1e3 * above_running_min(delay_s, 20))},
-        "tracking_error_m": _tracking(_in(topics["/state"], t0, t1), _in(topics["/reference"], t0, t1)),
+        "tracking_error_m": truth_tracking(truth, _in(topics["/reference"], t0, t1)),
+        "estimate_error_m": _tracking(_in(topics["/state"], t0, t1), _in(topics["/reference"], t0, t1)),
         "service": {k: status.get(k) for k in ("steps", "deadline_misses", "fallback_steps", "state_dropouts")},
         "processes": sampler.summary(t0, t1),
         "links": links,
@@ -472,7 +491,8 @@ def _table(r: dict) -> None:
         ["sim state age", f"{r['sim_state_age_ms']['estimator_latency']:.1f} ms estimator latency + "
                           f"{_pair(r['sim_state_age_ms']['delay_above_running_min'])} ms (median / p99 delay "
                           "above its 2 s minimum)"],
-        ["tracking error mean / max", f"{r['tracking_error_m']['mean']:.3f} / {r['tracking_error_m']['max']:.3f} m"],
+        ["tracking error mean / max", f"{r['tracking_error_m']['mean']:.3f} / {r['tracking_error_m']['max']:.3f} m "
+                                      "(sim truth vs reference)"],
         ["sim overruns", f"{r['sim']['overruns']} (max lateness {r['sim']['max_lateness_ms']:.1f} ms)"],
     ]
     print_table(["metric", "value"], rows, title="HIL flight (sim + onboard service, separate processes)")

@@ -92,9 +92,10 @@ class SimVehicleHandle:
     """A running ``ringrotor-sim vehicle``: ports, status file, process."""
 
     def __init__(self, process: ManagedProcess, status_path: Path, onboard_port: int, gcs_port: int,
-                 config: dict):
+                 config: dict, truth_path: Path):
         self.process = process
         self.status_path = status_path
+        self.truth_path = truth_path          # the sim's true pose (sim/truth_log.py), for judging tracking
         self.onboard_port = onboard_port      # where the sim sends onboard traffic (the test listens)
         self.gcs_port = gcs_port              # where the sim sends ground-station traffic
         self.config = config
@@ -112,6 +113,12 @@ class SimVehicleHandle:
             st = self.status()
             return st if predicate(st) else None
         return wait_until(check, timeout_s, what, period_s=0.05)
+
+    def truth(self):
+        """The sim's true trajectory so far (:class:`sim.truth_log.TruthTrack`)."""
+        from sim.truth_log import read_truth_log
+
+        return read_truth_log(self.truth_path)
 
     def bind_port(self, link: str) -> int:
         """The sim's own UDP port of ``link`` ("onboard" or "gcs")."""
@@ -138,15 +145,17 @@ def sim_vehicle(processes, tmp_path):
         cfg_path = tmp_path / f"sim_vehicle_{count}.toml"
         cfg_path.write_text(to_toml(cfg))
         status_path = tmp_path / f"sim_status_{count}.json"
+        truth_path = tmp_path / f"sim_truth_{count}.csv"
         onboard_port, gcs_port = free_udp_port(), free_udp_port()
         argv = [sys.executable, "-m", "sim.cli", "vehicle", "--config", str(cfg_path), "--status-file",
-                str(status_path), "--onboard-port", str(onboard_port), "--gcs-port", str(gcs_port), *extra_args]
+                str(status_path), "--onboard-port", str(onboard_port), "--gcs-port", str(gcs_port),
+                "--truth-log", str(truth_path), *extra_args]
         if "servo_board" not in cfg.get("sim", {}) and "--servo-board" not in extra_args:
             argv += ["--servo-board", "none"]  # MAVLink-only tests need no board (the default is auto)
         if "mixer" not in cfg.get("autopilot", {}) and "--mixer" not in extra_args:
             argv += ["--mixer", "passthrough"]  # the tests' motor commands are per motor (px4-1.13 would mix them)
         proc = processes(f"sim_vehicle_{count}", argv)
-        handle = SimVehicleHandle(proc, status_path, onboard_port, gcs_port, cfg)
+        handle = SimVehicleHandle(proc, status_path, onboard_port, gcs_port, cfg, truth_path)
 
         def ready():
             if not proc.alive():

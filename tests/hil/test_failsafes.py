@@ -164,12 +164,16 @@ def test_that_a_motor_losing_30_percent_is_reported_and_the_flight_goes_on(tmp_p
     reports = [m for m in log["/events"].messages if m["kind"] == "motor_degraded"]
     assert len(reports) == 1 and reports[0]["data"]["motor"] == 3, reports
     assert 0.2 < reports[0]["data"]["deficit_frac"] < 0.4
-    # it held its position through the fault
-    st, ref = log["/state"].array("pos_enu_m"), log["/reference"].array("pos_enu_m")
-    t = log["/state"].t_s
+    # it held its position through the fault: the sim's TRUE position against the reference
+    from sim.truth_log import tracking_error_m
+
+    t = log["/reference"].t_s
+    err = tracking_error_m(rig.truth(), t, log["/reference"].array("pos_enu_m"))
     t_fault = reports[0]["t_s"]
     window = (t > t_fault - 2) & (t < t_fault + 4)
-    assert np.max(np.linalg.norm(st[window] - ref[window], axis=1)) < 0.2
+    assert np.isfinite(err[window]).all() and window.sum() > 500
+    print(f"\n[motor loss] truth tracking error around the fault: max {np.max(err[window]) * 1e3:.1f} mm")
+    assert np.max(err[window]) < 0.2
 
 
 def test_that_the_service_flies_signed_and_never_logs_the_signing_key(tmp_path):

@@ -15,8 +15,22 @@ from .conftest import to_toml, wait_until
 
 pytestmark = pytest.mark.hil
 
+# Tracking bounds, now against the sim's truth (they were set against the service's estimate; on
+# this machine truth and estimate differ by the estimate's ~50 ms lag: 6 mm mean in hover-morph).
+BUILTIN_MEAN_M, BUILTIN_MAX_M = 0.03, 0.15
+MODES_MAX_M = 0.15
 CHANNELS = ("/state", "/reference", "/commands", "/thrusts", "/size", "/solver", "/links", "/events",
             "/payload", "/mission")
+
+
+def truth_error(sim, log) -> np.ndarray:
+    """|sim truth - the service's reference| at each /reference instant (NaN where the truth log
+    has a hole: at most 1 %; use nanmean/nanmax)."""
+    from sim.truth_log import tracking_error_m
+
+    err = tracking_error_m(sim.truth(), log["/reference"].t_s, log["/reference"].array("pos_enu_m"))
+    assert np.isfinite(err).mean() > 0.99, "the truth log does not cover the flight"
+    return err
 
 
 def fly(sim_vehicle, processes, tmp_path, *, mission: str | None = None, offboard_mode: str = "motors",
@@ -63,9 +77,12 @@ def test_that_the_onboard_service_flies_the_builtin_sequence_in_hil(sim_vehicle,
     flying = np.array([m.get("phase") == "flying" for m in log["/commands"].messages])
     state, ref = log["/state"].array("pos_enu_m"), log["/reference"].array("pos_enu_m")
     assert len(state) == len(ref) == len(flying)
-    err = np.linalg.norm(state - ref, axis=1)[flying]
     assert flying.sum() > 2000  # > 20 s of flight at 100 Hz
-    assert np.mean(err) < 0.03 and np.max(err) < 0.15, (np.mean(err), np.max(err))
+    # judged against the sim's TRUE position (its truth log), not the service's estimate
+    err = truth_error(sim, log)[flying]
+    print(f"\n[builtin] truth tracking error mean {np.nanmean(err) * 1e3:.1f} mm, max {np.nanmax(err) * 1e3:.1f} mm; "
+          f"estimate vs reference max {np.max(np.linalg.norm(state - ref, axis=1)[flying]) * 1e3:.1f} mm")
+    assert np.nanmean(err) < BUILTIN_MEAN_M and np.nanmax(err) < BUILTIN_MAX_M, (np.nanmean(err), np.nanmax(err))
     # it really morphed L -> S -> L and flew the figure
     size = log["/size"].array("size_m")
     assert size.min() < 0.29 and size.max() > 0.41
@@ -90,7 +107,8 @@ def test_that_both_offboard_modes_fly_hover_and_morph(offboard_mode, sim_vehicle
     modes = {m.get("mode") for m in log["/commands"].messages}
     assert modes == {offboard_mode}
     flying = np.array([m.get("phase") == "flying" for m in log["/commands"].messages])
-    err = np.linalg.norm(log["/state"].array("pos_enu_m") - log["/reference"].array("pos_enu_m"), axis=1)[flying]
-    assert np.max(err) < 0.15, np.max(err)
+    err = truth_error(sim, log)[flying]
+    print(f"\n[{offboard_mode}] truth tracking error mean {np.nanmean(err) * 1e3:.1f} mm, max {np.nanmax(err) * 1e3:.1f} mm")
+    assert np.nanmax(err) < MODES_MAX_M, np.nanmax(err)
     size = log["/size"].array("size_m")
     assert size.min() < 0.29 and size[-1] > 0.41
