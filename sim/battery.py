@@ -120,8 +120,9 @@ class Battery:
 
 
 def hover_endurance_s(model, size_m: float, config: BatteryConfig | None = None, dt_s: float = 0.01,
-                      max_s: float = 3600.0) -> float:
-    """Simulated hover time at ``size_m`` until the battery is depleted (faster than real time).
+                      max_s: float = 3600.0, payload_kg: float = 0.0) -> float:
+    """Simulated hover time at ``size_m`` (carrying ``payload_kg``) until the battery is depleted
+    (faster than real time).
 
     Hover thrusts come from the model's allocation (zero torque, weight-balancing thrust).
     """
@@ -129,7 +130,8 @@ def hover_endurance_s(model, size_m: float, config: BatteryConfig | None = None,
 
     config = config or BatteryConfig()
     p = model.at(size_m)
-    thrusts = wrench_to_thrusts(p.allocation, p.hover_thrust_n, np.zeros(3), p.thrust_min_n,
+    weight_n = p.hover_thrust_n * (p.mass_kg + payload_kg) / p.mass_kg
+    thrusts = wrench_to_thrusts(p.allocation, weight_n, np.zeros(3), p.thrust_min_n,
                                 p.thrust_max_n).thrusts_n
     battery = Battery(config, PowerModel(config.power, model.size_min_m, model.size_max_m))
     power_w = battery.power.power_w(thrusts, size_m)

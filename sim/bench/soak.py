@@ -150,7 +150,9 @@ def measure_soak(args) -> dict:
         "loop": loop_figures(solver),
         "links": links,
         "reconnects": {
-            "servo_link": max(servo_reconnects, default=0),
+            # None (not 0) when no servo rows were logged: no data is not "no reconnects"
+            "servo_link": max(servo_reconnects) if servo_reconnects else None,
+            "servo_link_samples": len(servo_reconnects),
             "mavlink_not_connected_samples": sum(s != "connected" for s in mavlink_states),
             "mavlink_lost_messages": max((r["mavlink"].get("lost_messages", 0) for r in link_rows), default=0),
             "zenoh_telemetry_gaps": links["telemetry_gaps"], "zenoh_max_telemetry_gap_s": links["max_telemetry_gap_s"],
@@ -238,6 +240,8 @@ def run(args) -> int:
     out = args.out or results_dir() / "bench_soak.json"
     result["png"] = str(plot(result, out.with_suffix(".png")))
     result["warnings"] = warnings(result)
+    if result["servo_board"] != "none" and not result["reconnects"]["servo_link_samples"]:
+        result["warnings"].append("no servo link rows in the flight log: the servo link was not checked")
     write_json(out, result)
     if args.json:
         print(json.dumps(result, indent=2))
@@ -247,4 +251,5 @@ def run(args) -> int:
             print(f"WARNING: {w}")
         print(f"\nwrote {out} and {result['png']}")
     m = result["missions"]
-    return 0 if m["sent"] and m["completed"] == m["sent"] and not result["sim"]["crashed"] else 1
+    servo_ok = result["servo_board"] == "none" or result["reconnects"]["servo_link_samples"] > 0
+    return 0 if m["sent"] and m["completed"] == m["sent"] and not result["sim"]["crashed"] and servo_ok else 1

@@ -1,7 +1,8 @@
 """`ringrotor-sim bench tracking --quick`: JSON shape and the NMPC's tracking of the 1.5 m/s 8-figure.
 
-Bounds from the full bench (docs/nmpc.md): NMPC avg 1.4 mm, max 4.1 mm at 1.5 m/s with the
-disturbance observer; the test allows 1 cm / 3 cm.
+Bounds: this quick run (1 loop, -O1, seeded noise: deterministic, 2 runs identical) measures NMPC
+avg 1.51 mm, max 3.74 mm (morph-aware 1.51 / 3.75 mm), PID 2.55 / 4.47 mm, LQR 2.31 / 4.13 mm; the
+NMPC bounds are 2x that. Every flight must end without a crash, a failed solver or a degraded step.
 """
 from __future__ import annotations
 
@@ -20,8 +21,8 @@ CONTROLLERS = {"pid", "lqr", "nmpc", "nmpc_morph_aware"}
 def quick_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("bench_tracking")
     out = root / "bench_tracking.json"
-    rc = main(["bench", "tracking", "--quick", "--json", "--workers", "2", "--opt=-O1",
-               "--cache-dir", str(root / "cache"), "--out", str(out)])
+    # the standard solver cache: the -O1 library is compiled once per machine (60-160 s on 2 cores)
+    rc = main(["bench", "tracking", "--quick", "--json", "--workers", "2", "--opt=-O1", "--out", str(out)])
     assert rc == 0
     return root, json.loads(out.read_text())
 
@@ -37,11 +38,19 @@ def test_that_the_quick_bench_writes_the_table_iii_shape(quick_run):
         assert (root / png).stat().st_size > 10_000
 
 
-def test_that_the_nmpc_tracks_the_1_5_m_s_figure_8_within_a_centimetre(quick_run):
+def test_that_every_quick_flight_ends_without_a_crash_a_failed_solver_or_a_degraded_step(quick_run):
+    _, data = quick_run
+    details = data["details"]
+    assert {k.split("/")[1] for k in details} == CONTROLLERS
+    for key, d in details.items():
+        assert d["failed"] is None and d["crashed"] is False and d["degraded_steps"] == 0, (key, d)
+
+
+def test_that_the_nmpc_tracks_the_1_5_m_s_figure_8_within_twice_the_measured_error(quick_run):
     _, data = quick_run
     for name in ("nmpc", "nmpc_morph_aware"):
-        assert data["1.5"][name]["avg_m"] < 0.01
-        assert data["1.5"][name]["max_m"] < 0.03
+        assert data["1.5"][name]["avg_m"] < 0.0031, data["1.5"][name]
+        assert data["1.5"][name]["max_m"] < 0.0075, data["1.5"][name]
 
 
 def test_that_the_nmpc_beats_both_baselines_on_average_error(quick_run):

@@ -74,7 +74,10 @@ def test_that_the_quick_soak_repeats_the_mission_and_reports_memory_over_time(tm
     assert 30.0 <= r["duration_s"] < 90.0
     assert set(r["reconnects"]) >= {"servo_link", "mavlink_not_connected_samples", "zenoh_telemetry_gaps",
                                     "zenoh_presence_lost", "gs_lost_events"}
-    assert r["reconnects"]["servo_link"] == 0 and r["reconnects"]["zenoh_telemetry_gaps"] == 0
+    assert r["servo_board"] in ("simavr", "shared-lib")   # the board that ran, never "auto"
+    # the servo link was really watched: rows logged (1 Hz+) and no reconnect among them
+    assert r["reconnects"]["servo_link_samples"] >= 20 and r["reconnects"]["servo_link"] == 0
+    assert r["reconnects"]["zenoh_telemetry_gaps"] == 0
     assert isinstance(r["deadline_misses"]["total"], int)
     assert r["deadline_misses"]["total"] < 0.25 * r["deadline_misses"]["steps"]
     check_processes(r["processes"])

@@ -84,7 +84,12 @@ def test_that_the_nmpc_crosses_the_gap_too(tmp_path_factory):
     err = np.abs(f.arr("p")[:, 1:] - f.arr("rp")[:, 1:])[np.abs(f.arr("p")[:, 0]) < 0.4].max()
     print(f"\nNMPC, horizontal gap: smallest clearance {clearance * 1000:.1f} mm, "
           f"largest lateral/vertical error in the gap {err * 1000:.1f} mm")
-    assert clearance > 0.0
+    # Deterministic flight (2 runs identical): clearance 16.2 mm, error 0.3 mm. The ring passes at
+    # the planned 0.37 m (15 mm a side): not touching (> half the measured) and not shrunk far
+    # below the pass size (S size would leave 58 mm); the error within 2x the measured.
+    assert f.event("step_done", step="cross_gap").data["pass_size_m"] == pytest.approx(0.37)
+    assert 0.008 < clearance < 0.02
+    assert err < 0.0006
 
 
 # ----------------------------------------------------------------------------- vertical hole
