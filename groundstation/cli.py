@@ -4,22 +4,22 @@ from __future__ import annotations
 from onboard.clitools import run_cli
 
 COMMANDS = {
-    "fleet": "groundstation.commands.fleet|list the vehicles present (Zenoh liveliness)",
-    "watch": "groundstation.commands.watch|live dashboard of one vehicle",
-    "morph": "groundstation.commands.simple|command a size",
-    "grasp": "groundstation.commands.simple|grasp an object",
-    "abort": "groundstation.commands.simple|abort the running mission",
-    "estop": "groundstation.commands.estop|emergency stop: every vehicle obeys at once",
+    "fleet": "groundstation.commands.fleet:run|list the vehicles present (Zenoh liveliness)",
+    "watch": "groundstation.commands.watch:run|live dashboard of one vehicle",
+    "morph": "groundstation.commands.simple:morph|command a size",
+    "grasp": "groundstation.commands.simple:grasp|grasp an object",
+    "abort": "groundstation.commands.simple:abort|abort the running mission",
+    "estop": "groundstation.commands.estop:run|emergency stop: every vehicle obeys at once",
     "mission": {
-        "run": "groundstation.commands.mission|send a mission file and follow it to completion",
-        "check": "groundstation.commands.mission|validate a mission file offline",
+        "run": "groundstation.commands.mission:run_file|send a mission file and follow it to completion",
+        "check": "groundstation.commands.mission:check_file|validate a mission file offline",
     },
-    "view": "groundstation.commands.view|the flight in Foxglove: live WebSocket relay of the fleet, or a flight log",
+    "view": "groundstation.commands.view:run|the flight in Foxglove: live WebSocket relay of the fleet, or a flight log",
     "log": {
-        "plot": "groundstation.commands.logplot|plot an MCAP flight log to PNGs",
+        "plot": "groundstation.commands.logplot:run|plot an MCAP flight log to PNGs",
     },
-    "kill": "groundstation.commands.safety|MAVSDK safety link: kill the motors",
-    "land": "groundstation.commands.safety|MAVSDK safety link: land",
+    "kill": "groundstation.commands.safety:kill|MAVSDK safety link: kill the motors",
+    "land": "groundstation.commands.safety:land|MAVSDK safety link: land",
 }
 
 

@@ -1,9 +1,16 @@
 """Small shared machinery for the three console scripts.
 
-Each subcommand lives in its own module exposing ``add_arguments(parser)`` and
-``run(args) -> int``. Modules are imported lazily so that, e.g., ``ringrotor-gs``
-never imports casadi. Errors derived from :class:`onboard.errors.RingRotorError`
-become a one-line message on stderr and exit code 2.
+The subcommand registry (``COMMANDS`` in onboard/cli.py, sim/cli.py, groundstation/cli.py) maps
+a verb to ONE entry format, ``"package.module:function|help"``, or, for a group of verbs
+(``ringrotor-gs mission run``), to a nested table of such entries. One function per verb:
+
+- ``function(args) -> int`` runs the verb (the exit code);
+- its options come from ``add_arguments(parser)`` when the function is ``run`` (a module with one
+  verb), else from ``add_<function>_arguments(parser)`` (a module with several verbs).
+
+Modules are imported lazily (only the chosen verb's), so that, e.g., ``ringrotor-gs`` never
+imports casadi. Errors derived from :class:`onboard.errors.RingRotorError` become a one-line
+message on stderr and exit code 2. ``tests/gs/test_gs_interface.py`` resolves every entry.
 """
 from __future__ import annotations
 
@@ -11,14 +18,51 @@ import argparse
 import importlib
 import logging
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 
 from onboard.errors import RingRotorError
 
 log = logging.getLogger(__name__)
 
-# A subcommand table maps a name to "module:help" or, for nested groups, to another table.
+# A subcommand table maps a verb to "module:function|help" or, for nested groups, to another table.
 CommandTable = Mapping[str, "str | CommandTable"]
+
+
+@dataclass(frozen=True)
+class Verb:
+    """One registry entry, parsed: ``module:function|help``."""
+
+    name: str
+    module: str
+    function: str
+    help: str = ""
+
+    @classmethod
+    def parse(cls, name: str, entry: str) -> "Verb":
+        target, _, help_ = entry.partition("|")
+        module, colon, function = target.partition(":")
+        if not (colon and module and function.isidentifier()):
+            raise ValueError(f"command {name!r}: entry {entry!r} is not 'package.module:function|help'")
+        return cls(name, module, function, help_)
+
+    @property
+    def arguments_function(self) -> str:
+        return "add_arguments" if self.function == "run" else f"add_{self.function}_arguments"
+
+    def load(self) -> tuple[Callable, Callable]:
+        """(add_arguments(parser), run(args)) of this verb; ImportError/AttributeError if missing."""
+        mod = importlib.import_module(self.module)
+        return getattr(mod, self.arguments_function), getattr(mod, self.function)
+
+
+def verbs(table: CommandTable, prefix: str = "") -> list[Verb]:
+    """Every verb of a table, nested groups flattened (``"mission run"``)."""
+    out = []
+    for name, entry in table.items():
+        full = f"{prefix}{name}"
+        out += [Verb.parse(full, entry)] if isinstance(entry, str) else verbs(entry, full + " ")
+    return out
 
 
 def finite_float(text: str) -> float:
@@ -39,38 +83,33 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _build(parser: argparse.ArgumentParser, table: CommandTable, dest: str) -> None:
+# The parser tree: verb name -> (its parser, its Verb) or (the group's parser, the group's tree).
+_Tree = dict[str, "tuple[argparse.ArgumentParser, Verb | _Tree]"]
+
+
+def _build(parser: argparse.ArgumentParser, table: CommandTable, dest: str) -> _Tree:
     sub = parser.add_subparsers(dest=dest, metavar="COMMAND", parser_class=_Parser)
     sub.required = True
+    tree: _Tree = {}
     for name, entry in table.items():
         if isinstance(entry, str):
-            module, _, help_ = entry.partition("|")
-            p = sub.add_parser(name, help=help_ or None, description=help_ or None)
-            p.set_defaults(_module=module)
-            p._ringrotor_module = module  # type: ignore[attr-defined]
+            verb = Verb.parse(name, entry)
+            p = sub.add_parser(name, help=verb.help or None, description=verb.help or None)
+            p.set_defaults(cli_verb=verb)
+            tree[name] = (p, verb)
         else:
             p = sub.add_parser(name, help=f"{name} commands")
-            _build(p, entry, dest + "_" + name)
+            tree[name] = (p, _build(p, entry, dest + "_" + name))
+    return tree
 
 
-def _attach_arguments(parser: argparse.ArgumentParser) -> None:
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            for p in action.choices.values():
-                module = getattr(p, "_ringrotor_module", None)
-                if module is not None:
-                    _lazy_arguments(p, module)
-                else:
-                    _attach_arguments(p)
-
-
-def _lazy_arguments(p: argparse.ArgumentParser, module: str) -> None:
+def _lazy_arguments(p: argparse.ArgumentParser, verb: Verb) -> None:
     try:
-        mod = importlib.import_module(module)
-    except ImportError as exc:  # a subcommand whose module is missing must not break the others
-        p.set_defaults(_import_error=str(exc))
+        add_arguments, _ = verb.load()
+    except (ImportError, AttributeError) as exc:  # a verb whose module is missing must not break the others
+        p.set_defaults(cli_import_error=str(exc))
         return
-    mod.add_arguments(p)
+    add_arguments(p)
 
 
 def run_cli(prog: str, table: CommandTable, argv: Sequence[str] | None = None,
@@ -88,9 +127,9 @@ def run_cli(prog: str, table: CommandTable, argv: Sequence[str] | None = None,
             return 2
     parser = _Parser(prog=prog)
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
-    _build(parser, table, "command")
-    # Only import the module of the chosen subcommand: find it with a first, shallow parse.
-    chosen = _select(parser, argv)
+    tree = _build(parser, table, "command")
+    # Only import the module of the chosen verb: find it by walking the argv words.
+    chosen = _select(tree, argv)
     if chosen is not None:
         _lazy_arguments(*chosen)
     args = parser.parse_args(argv)
@@ -98,12 +137,12 @@ def run_cli(prog: str, table: CommandTable, argv: Sequence[str] | None = None,
         level=logging.DEBUG if args.verbose > 1 else logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    if getattr(args, "_import_error", None):
-        print(f"{prog}: error: this command is unavailable: {args._import_error}", file=sys.stderr)
+    if getattr(args, "cli_import_error", None):
+        print(f"{prog}: error: this command is unavailable: {args.cli_import_error}", file=sys.stderr)
         return 2
-    mod = importlib.import_module(args._module)
+    _, run = args.cli_verb.load()
     try:
-        return int(mod.run(args) or 0)
+        return int(run(args) or 0)
     except RingRotorError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
@@ -111,17 +150,15 @@ def run_cli(prog: str, table: CommandTable, argv: Sequence[str] | None = None,
         return 130
 
 
-def _select(parser: argparse.ArgumentParser, argv: list[str]):
-    """Walk the argv words through nested subparsers; return (parser, module) of the leaf."""
-    current = parser
+def _select(tree: _Tree, argv: list[str]) -> tuple[argparse.ArgumentParser, Verb] | None:
+    """Walk the argv words through the nested verb groups; (parser, verb) of the leaf."""
     for word in argv:
         if word.startswith("-"):
             continue
-        sub = next((a for a in current._actions if isinstance(a, argparse._SubParsersAction)), None)
-        if sub is None or word not in sub.choices:
+        if word not in tree:
             break
-        current = sub.choices[word]
-        module = getattr(current, "_ringrotor_module", None)
-        if module is not None:
-            return current, module
+        parser, node = tree[word]
+        if isinstance(node, Verb):
+            return parser, node
+        tree = node
     return None

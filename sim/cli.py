@@ -4,16 +4,16 @@ from __future__ import annotations
 from onboard.clitools import run_cli
 
 COMMANDS = {
-    "vehicle": "sim.vehicle|run the real-time simulated vehicle (MAVLink autopilot + servo board pty)",
-    "demo": "sim.demo|the quickstart demo",
-    "servo-board": "sim.servo_board.cli|run only the simulated servo board on a pty",
+    "vehicle": "sim.vehicle:run|run the real-time simulated vehicle (MAVLink autopilot + servo board pty)",
+    "demo": "sim.demo:run|the quickstart demo",
+    "servo-board": "sim.servo_board.cli:run|run only the simulated servo board on a pty",
     "bench": {
-        "tracking": "sim.bench.tracking|reproduce Table III: figure-8 tracking while morphing",
-        "solver": "sim.bench.solver|NMPC / PID / LQR step-time distributions",
-        "hil": "sim.bench.hil|60 s HIL flight: jitter, deadline misses, latency, CPU",
-        "zenoh": "sim.bench.zenoh|mission round trip and telemetry throughput over Zenoh",
-        "soak": "sim.bench.soak|repeat HIL missions for N minutes: memory, CPU, misses, reconnects",
-        "uart": "sim.bench.uart|the onboard link on a baud-shaped pty vs UDP: load %, latency",
+        "tracking": "sim.bench.tracking:run|reproduce Table III: figure-8 tracking while morphing",
+        "solver": "sim.bench.solver:run|NMPC / PID / LQR step-time distributions",
+        "hil": "sim.bench.hil:run|60 s HIL flight: jitter, deadline misses, latency, CPU",
+        "zenoh": "sim.bench.zenoh:run|mission round trip and telemetry throughput over Zenoh",
+        "soak": "sim.bench.soak:run|repeat HIL missions for N minutes: memory, CPU, misses, reconnects",
+        "uart": "sim.bench.uart:run|the onboard link on a baud-shaped pty vs UDP: load %, latency",
     },
 }
 

@@ -199,7 +199,7 @@ class SimVehicle:
         truth = self.plant.state()
         est = self.estimator.push(truth)
         for f in self.faults.newly_active(now):
-            self.autopilot._event(4, f"fault injected: {f.kind}")
+            self.autopilot.report(4, f"fault injected: {f.kind}")
         snap = Snapshot(now, est, not self.faults.estimate_dropout(now), truth, self.battery,
                         _tilt_rad(truth.quat_wxyz), self.plant.thrust_cmd_n.copy())
         self.server.step(snap)
@@ -228,14 +228,14 @@ class SimVehicle:
             self.failures.append(f"{text} at t={c.t_s:.2f} s, pos {[round(v, 3) for v in c.pos_enu_m]}, "
                                  f"size {c.size_m:.3f} m")
             log.warning("world: %s", self.failures[-1])
-            self.autopilot._event(2, text)
+            self.autopilot.report(2, text)
             if self.cfg.world.crash_on_collision:
                 self.autopilot.terminate(f"{text}: motors stopped")
         for i, o in enumerate(w.objects):
             if o.state != self._object_states[i]:
                 self._object_states[i] = o.state
                 verb = {"held": "captured", "falling": "released", "resting": "resting"}.get(o.state, o.state)
-                self.autopilot._event(6, f"object {o.name} {verb}")
+                self.autopilot.report(6, f"object {o.name} {verb}")
 
     def world_status(self) -> dict | None:
         w = self.world

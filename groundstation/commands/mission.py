@@ -18,22 +18,22 @@ from onboard.interface.schemas import EventKind
 from onboard.interface.validation import MissionContext, check_mission, input_errors
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    sub = p.prog.split()[-1]
-    if sub == "run":
-        p.add_argument("vehicle", type=common.vehicle_id, help="vehicle id")
-        p.add_argument("file", type=Path, help="mission TOML file")
-        common.add_common(p)
-        p.add_argument("--finish-timeout-s", type=common.positive_float, default=None,
-                       help="give up following after this long (default: 2 x estimate + 30 s)")
-        p.add_argument("--no-follow", action="store_true", help="return after the reply")
-    else:
-        p.add_argument("file", type=Path, help="mission TOML file")
-        common.add_config_option(p)
-        p.add_argument("--start-enu-m", type=common.finite_float, nargs=3, default=(0.0, 0.0, 0.0),
-                       metavar=("X", "Y", "Z"), help="where the mission starts (default origin)")
-        p.add_argument("--battery-frac", type=common.fraction, default=1.0,
-                       help="battery remaining at the start, 0..1 (default 1)")
+def add_run_file_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("vehicle", type=common.vehicle_id, help="vehicle id")
+    p.add_argument("file", type=Path, help="mission TOML file")
+    common.add_common(p)
+    p.add_argument("--finish-timeout-s", type=common.positive_float, default=None,
+                   help="give up following after this long (default: 2 x estimate + 30 s)")
+    p.add_argument("--no-follow", action="store_true", help="return after the reply")
+
+
+def add_check_file_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path, help="mission TOML file")
+    common.add_config_option(p)
+    p.add_argument("--start-enu-m", type=common.finite_float, nargs=3, default=(0.0, 0.0, 0.0),
+                   metavar=("X", "Y", "Z"), help="where the mission starts (default origin)")
+    p.add_argument("--battery-frac", type=common.fraction, default=1.0,
+                   help="battery remaining at the start, 0..1 (default 1)")
 
 
 def _load(path: Path):
@@ -50,11 +50,8 @@ def _print_reasons(title: str, reasons: list[str]) -> None:
         print(f"  - {r}")
 
 
-def run(args: argparse.Namespace) -> int:
-    return _run(args) if args.command_mission == "run" else _check(args)
-
-
-def _check(args: argparse.Namespace) -> int:
+def check_file(args: argparse.Namespace) -> int:
+    """``ringrotor-gs mission check FILE``: validate offline."""
     cfg = common.settings(args)
     mission, reasons = _load(args.file)
     if mission is not None:
@@ -69,7 +66,8 @@ def _check(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run(args: argparse.Namespace) -> int:
+def run_file(args: argparse.Namespace) -> int:
+    """``ringrotor-gs mission run VEHICLE FILE``: send it and follow it to its end."""
     cfg = common.settings(args)
     mission, reasons = _load(args.file)
     if mission is not None:

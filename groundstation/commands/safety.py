@@ -23,7 +23,7 @@ def _to_logging(level, message: str, file, line) -> bool:
     return True
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def _add_link_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mavlink", default=DEFAULT_URL, metavar="URL",
                    help=f"MAVSDK connection URL (default {DEFAULT_URL})")
     p.add_argument("--timeout-s", type=positive_float, default=5.0,
@@ -55,14 +55,27 @@ async def _command(url: str, action: str, timeout_s: float) -> None:
             raise LinkError(f"{action} refused by the autopilot: {exc}") from None
 
 
-def run(args: argparse.Namespace) -> int:
+add_kill_arguments = add_land_arguments = _add_link_arguments
+
+
+def kill(args: argparse.Namespace) -> int:
+    """``ringrotor-gs kill``: stop the motors at once."""
+    return _run(args, "kill")
+
+
+def land(args: argparse.Namespace) -> int:
+    """``ringrotor-gs land``: the autopilot lands where it is."""
+    return _run(args, "land")
+
+
+def _run(args: argparse.Namespace, action: str) -> int:
     from mavsdk.logging import log_subscribe, log_unsubscribe
 
     install_sigterm()
     log_subscribe(_to_logging)
     try:
-        asyncio.run(_command(args.mavlink, args.command, args.timeout_s))
+        asyncio.run(_command(args.mavlink, action, args.timeout_s))
     finally:
         log_unsubscribe()
-    print(f"{args.command}: acknowledged by the autopilot on {args.mavlink}")
+    print(f"{action}: acknowledged by the autopilot on {args.mavlink}")
     return 0

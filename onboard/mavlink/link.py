@@ -544,8 +544,11 @@ class MavlinkLink:
             self._on_state(est)
 
     def _on_extended_sys_state(self, msg, now: float) -> None:
-        self._status = replace(self._status, landed_state=LandedState(msg.landed_state)
-                               if msg.landed_state in LandedState._value2member_map_ else LandedState.UNDEFINED)
+        try:
+            landed = LandedState(msg.landed_state)
+        except ValueError:
+            landed = LandedState.UNDEFINED
+        self._status = replace(self._status, landed_state=landed)
 
     def _on_sys_status(self, msg, now: float) -> None:
         self._status = replace(self._status, battery_voltage_v=msg.voltage_battery / 1000.0,

@@ -64,6 +64,8 @@ class AutopilotPortAdapter:
         status = self.link.autopilot_status()
         s["mode"] = status.mode.name
         s["armed"] = status.armed
+        s["battery_voltage_v"] = status.battery_voltage_v
+        s["battery_remaining"] = status.battery_remaining
         if not math.isfinite(s["last_heard_age_s"]):
             s["last_heard_age_s"] = None
         return s

@@ -243,8 +243,7 @@ class Service:
         out = loop.last_output
         payload = self.executor.payload()
         est = self.executor.estimate()
-        status = self.link.autopilot_status()
-        mav = self.link.stats()
+        ap = self.autopilot.stats()   # through the port (AutopilotPort), never the link behind it
         servo_stats = self.servo.stats() if self.servo is not None else {}
         servo_link = servo_stats.get("link", {})
         tel = Telemetry(
@@ -255,10 +254,10 @@ class Service:
             payload=PayloadState(attached=payload is not None, mass_kg=float(payload.mass_kg) if payload else 0.0,
                                  mass_estimate_kg=float(est.payload_mass_kg) if est is not None else None),
             thrusts_n=tuple(map(float, out.thrusts_n)) if out is not None else (0.0, 0.0, 0.0, 0.0),
-            battery=BatteryState(voltage_v=float(status.battery_voltage_v), remaining_frac=float(status.battery_remaining)),
+            battery=BatteryState(voltage_v=float(ap["battery_voltage_v"]), remaining_frac=float(ap["battery_remaining"])),
             mission=self.executor.status(),
-            mavlink=LinkStatus(state=self.link.state.value, rx=mav.rx_messages, tx=mav.tx_messages,
-                               errors=mav.bad_crc + mav.signing_rejected),
+            mavlink=LinkStatus(state=ap["state"], rx=ap["rx_messages"], tx=ap["tx_messages"],
+                               errors=ap["bad_crc"] + ap["signing_rejected"]),
             servo=LinkStatus(state=str(servo_stats.get("state", "off")), rx=int(servo_link.get("frames_rx", 0)),
                              tx=int(servo_link.get("frames_tx", 0)), errors=int(servo_link.get("crc_errors", 0)),
                              reconnects=int(servo_link.get("reconnects", 0))),

@@ -70,7 +70,10 @@ class ServoErrorReply(ProtocolError):
     def __init__(self, code: int, request_type: int):
         self.code = code
         self.request_type = request_type
-        name = ErrorCode(code).name if code in ErrorCode._value2member_map_ else str(code)
+        try:
+            name = ErrorCode(code).name
+        except ValueError:
+            name = str(code)
         super().__init__(f"servo board rejected request 0x{request_type:02x}: {name}")
 
 

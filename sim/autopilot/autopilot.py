@@ -79,8 +79,8 @@ class Autopilot:
         self._guided_timed_out = False
         p = model.at(model.size_max_m)
         self.thrust_max_n = p.thrust_max_n
-        self._k_t = p.k_t_n_per_rpm2
-        self._top_rpm = model.motor_top_speed_rpm()
+        self.k_t_n_per_rpm2 = p.k_t_n_per_rpm2
+        self.top_rpm = model.motor_top_speed_rpm()
         self.home_enu_m = np.asarray(home_enu_m, dtype=float).copy()
         self.armed = False
         self.mode = FlightMode.POSCTL
@@ -100,13 +100,19 @@ class Autopilot:
         self.kill_count = 0
 
     # --------------------------------------------------------------- helpers
-    def _event(self, severity: int, text: str) -> None:
+    def report(self, severity: int, text: str) -> None:
+        """A STATUSTEXT (MAV_SEVERITY, text) for the ground; the server drains ``events``."""
         log.info("autopilot: %s", text)
         self.events.append((severity, text))
 
+    @property
+    def in_failsafe(self) -> bool:
+        """Holding after an offboard loss (the failsafe's timer runs)."""
+        return self._failsafe_since_s is not None
+
     def _set_mode(self, mode: FlightMode, now_s: float, est: Estimate | None) -> None:
         if mode != self.mode:
-            self._event(6, f"mode {self.mode.name} -> {mode.name}")
+            self.report(6, f"mode {self.mode.name} -> {mode.name}")
         self.mode = mode
         self.cascade.reset()
         self._guided_timed_out = False
@@ -137,7 +143,7 @@ class Autopilot:
         self._sp_times.append(sp.t_rx_s)
         if self._guided_timed_out:
             self._guided_timed_out = False
-            self._event(5, "guided: attitude targets back")
+            self.report(5, "guided: attitude targets back")
 
     def arm(self, now_s: float, est: Estimate | None) -> Result:
         if self.armed:
@@ -150,7 +156,7 @@ class Autopilot:
         if self.mode == FlightMode.AUTO_LAND:
             self._set_mode(FlightMode.AUTO_LOITER, now_s, est)
         self.cascade.reset()
-        self._event(6, "armed")
+        self.report(6, "armed")
         return Result.ACCEPTED
 
     def disarm(self, now_s: float, force: bool) -> Result:
@@ -167,12 +173,12 @@ class Autopilot:
         """Flight termination (e.g. a collision in the world): motors off, no re-arming."""
         if not self.crashed:
             self.crashed = True
-            self._event(2, why)
+            self.report(2, why)
         self._disarm(why)
 
     def _disarm(self, why: str) -> None:
         if self.armed:
-            self._event(4 if "kill" in why else 6, why)
+            self.report(4 if "kill" in why else 6, why)
         self.armed = False
 
     def request_mode(self, mode: FlightMode, now_s: float, est: Estimate | None) -> Result:
@@ -180,7 +186,7 @@ class Autopilot:
             return Result.UNSUPPORTED
         if mode == FlightMode.OFFBOARD and self.fw.stream_needed_to_enter_offboard \
                 and not self.setpoint_streaming(now_s):
-            self._event(4, "offboard denied: no setpoint stream")
+            self.report(4, "offboard denied: no setpoint stream")
             return Result.DENIED
         if mode == FlightMode.AUTO_TAKEOFF:
             return self.takeoff(None, now_s, est)
@@ -211,7 +217,7 @@ class Autopilot:
         self._update_land_detector(now_s, on_ground)
         if crashed and not self.crashed:
             self.crashed = True
-            self._event(2, "crash detected")
+            self.report(2, "crash detected")
             self._disarm("disarmed after crash")
         self._update_failsafes(now_s, est, battery_depleted)
         if not self.armed:
@@ -239,7 +245,7 @@ class Autopilot:
         if not self.landed and now_s - self._ground_since_s >= self.cfg.autopilot.land_detect_s:
             self.landed = True
             self._landed_since_s = now_s
-            self._event(6, "landed")
+            self.report(6, "landed")
 
     def _update_failsafes(self, now_s: float, est: Estimate, battery_depleted: bool) -> None:
         ap, ob = self.cfg.autopilot, self.cfg.offboard
@@ -251,14 +257,14 @@ class Autopilot:
                 self._offboard_lost(now_s, est)
         elif (self._failsafe_since_s is not None and self.mode == FlightMode.AUTO_LOITER
               and ob.resume_when_streaming and self.setpoint_streaming(now_s)):
-            self._event(5, "failsafe cleared: offboard setpoints back")
+            self.report(5, "failsafe cleared: offboard setpoints back")
             self._set_mode(FlightMode.OFFBOARD, now_s, est)
         if (self._failsafe_since_s is not None and self.mode == FlightMode.AUTO_LOITER
                 and now_s - self._failsafe_since_s >= ob.hold_time_s):
-            self._event(3, "failsafe: hold time over, landing")
+            self.report(3, "failsafe: hold time over, landing")
             self._set_mode(FlightMode.AUTO_LAND, now_s, est)
         if battery_depleted and ap.low_battery_land and not self.landed and self.mode != FlightMode.AUTO_LAND:
-            self._event(2, "failsafe: battery depleted, landing")
+            self.report(2, "failsafe: battery depleted, landing")
             self._set_mode(FlightMode.AUTO_LAND, now_s, est)
         if self.landed:
             if self.has_flown and now_s - max(self._landed_since_s, self._armed_since_s) >= ap.auto_disarm_land_s \
@@ -272,17 +278,17 @@ class Autopilot:
             if not self._guided_timed_out:
                 self._guided_timed_out = True
                 self._climb.reset()
-                self._event(4, "guided: no attitude target for GUID_TIMEOUT, levelling")
+                self.report(4, "guided: no attitude target for GUID_TIMEOUT, levelling")
             return
         action = self.fw.offboard_loss_action()
         if action == OBL_DISARM:
-            self._event(2, "failsafe: offboard lost, COM_OBL_RC_ACT: motors off")
+            self.report(2, "failsafe: offboard lost, COM_OBL_RC_ACT: motors off")
             self._disarm("disarmed by the offboard-loss failsafe")
         elif action == OBL_LAND:
-            self._event(3, "failsafe: offboard lost, landing")
+            self.report(3, "failsafe: offboard lost, landing")
             self._set_mode(FlightMode.AUTO_LAND, now_s, est)
         else:
-            self._event(3, "failsafe: offboard lost, holding position")
+            self.report(3, "failsafe: offboard lost, holding position")
             self._set_mode(FlightMode.AUTO_LOITER, now_s, est)
             self._failsafe_since_s = now_s
 
@@ -295,7 +301,7 @@ class Autopilot:
                 self._target_enu_m[2] = min(self._takeoff_goal_z_m, z + ap.climb_speed_m_s * dt_s)
                 vel_ref[2] = ap.climb_speed_m_s
             elif abs(est.pos_enu_m[2] - self._takeoff_goal_z_m) < 0.1:
-                self._event(6, "takeoff complete")
+                self.report(6, "takeoff complete")
                 self.mode = FlightMode.AUTO_LOITER
         elif self.mode == FlightMode.AUTO_LAND:
             floor = self.cfg.sim.initial_pos_enu_m[2] - 1.0
@@ -312,7 +318,7 @@ class Autopilot:
             return self.cascade.attitude(level_quat(est.quat_wxyz), est.quat_wxyz, est.rate_flu_rad_s,
                                          thrust_n, size_m, dt_s)
         if sp.kind == SetpointKind.MOTORS:
-            return motor_command_to_thrust(sp.motor_cmd, self._k_t, self._top_rpm)
+            return motor_command_to_thrust(sp.motor_cmd, self.k_t_n_per_rpm2, self.top_rpm)
         if sp.climb_rate_m_s is not None:
             mass = self.cascade.params(size_m).mass_kg
             thrust_n = self._climb.thrust_n(sp.climb_rate_m_s, float(est.vel_enu_m_s[2]), est.quat_wxyz, mass, dt_s)

@@ -207,7 +207,7 @@ class UdpEndpoint:
         if msg.get_signed():
             s.signing_good += 1
             return True
-        if msg._header.incompat_flags & mavlink2.MAVLINK_IFLAG_SIGNED:
+        if msg.get_header().incompat_flags & mavlink2.MAVLINK_IFLAG_SIGNED:
             s.signing_forged_rejected += 1
             log.warning("%s: dropped %s with an invalid signature from sysid %d", self.name, msg.get_type(),
                         msg.get_srcSystem())

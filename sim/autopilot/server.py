@@ -130,8 +130,8 @@ class MavlinkServer:
         self.links = {name: _Link(ep, rates.get(name, {})) for name, ep in endpoints.items()}
         self._enc = mavlink2.MAVLink(None, config.mavlink.system_id, config.mavlink.component_id)
         self._next_heartbeat_s = 0.0
-        self._k_t = autopilot._k_t
-        self._top_rpm = autopilot._top_rpm
+        self._k_t = autopilot.k_t_n_per_rpm2
+        self._top_rpm = autopilot.top_rpm
         self.commands_received = 0
         self.handler_errors = 0
         self.commands_unsupported = 0
@@ -296,7 +296,7 @@ class MavlinkServer:
             if self._set_size is None:
                 return Result.DENIED   # a servo board owns the size (the onboard side drives it over serial)
             size = self._set_size(_required(p[0], "param1 (size, -1 = S .. 1 = L)", -1.0, 1.0))
-            self.ap._event(6, f"size target {size:.3f} m")
+            self.ap.report(6, f"size target {size:.3f} m")
             return Result.ACCEPTED
         if command in (mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                        mavlink2.MAV_CMD_GET_HOME_POSITION):
@@ -332,7 +332,7 @@ class MavlinkServer:
         if mode is FlightMode.UNKNOWN:
             return Result.UNSUPPORTED
         if copter in (CopterMode.GUIDED, CopterMode.LOITER, CopterMode.POSHOLD) and not snap.est_valid:
-            self.ap._event(4, f"Mode change to {copter.name} failed: requires position")
+            self.ap.report(4, f"Mode change to {copter.name} failed: requires position")
             return Result.DENIED
         result = self.ap.request_mode(mode, snap.now_s, snap.est)
         if result is Result.ACCEPTED:
@@ -346,7 +346,7 @@ class MavlinkServer:
         base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
         if ap.crashed:
             status = mavlink2.MAV_STATE_EMERGENCY
-        elif ap._failsafe_since_s is not None:
+        elif ap.in_failsafe:
             status = mavlink2.MAV_STATE_CRITICAL
         else:
             status = mavlink2.MAV_STATE_ACTIVE if ap.armed else mavlink2.MAV_STATE_STANDBY

@@ -181,9 +181,9 @@ def test_that_importing_the_ground_station_does_not_load_casadi():
         "import onboard.interface\n"
         "assert not {'casadi', 'numpy', 'zenoh'} & set(sys.modules), 'interface too heavy'\n"
         "import groundstation.cli\n"
-        "for m in groundstation.cli.COMMANDS.values():\n"
-        "    for entry in (m.values() if isinstance(m, dict) else [m]):\n"
-        "        importlib.import_module(entry.split('|')[0])\n"
+        "from onboard.clitools import verbs\n"
+        "for verb in verbs(groundstation.cli.COMMANDS):\n"
+        "    verb.load()\n"
         "import groundstation.follow, groundstation.ui\n"
         "from groundstation.commands.logplot import run\n"
         "import onboard.service.flightlog\n"
@@ -192,6 +192,25 @@ def test_that_importing_the_ground_station_does_not_load_casadi():
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0 and "ok" in res.stdout, res.stderr
+
+
+def test_that_every_cli_verb_has_one_entry_format_and_its_own_functions():
+    import inspect
+
+    import groundstation.cli
+    import onboard.cli
+    import sim.cli
+    from onboard.clitools import Verb, verbs
+
+    seen = set()
+    for table in (onboard.cli.COMMANDS, sim.cli.COMMANDS, groundstation.cli.COMMANDS):
+        for verb in verbs(table):
+            add_arguments, run = verb.load()   # "module:function|help", both functions exist
+            assert verb.help and inspect.signature(run).parameters.keys() == {"args"}, verb
+            assert (verb.module, verb.function) not in seen, f"{verb.name}: a function serves two verbs"
+            seen.add((verb.module, verb.function))
+    with pytest.raises(ValueError, match="is not 'package.module:function|help'"):
+        Verb.parse("old", "groundstation.commands.fleet|list the vehicles")
 
 
 def test_that_mission_check_with_the_vehicle_config_uses_the_vehicle_geofence_and_limits(tmp_path, capsys):
