@@ -14,6 +14,7 @@ COMMANDS = {
         "run": "groundstation.commands.mission:run_file|send a mission file and follow it to completion",
         "check": "groundstation.commands.mission:check_file|validate a mission file offline",
     },
+    "router": "groundstation.commands.router:run|the fleet's Zenoh router: default-deny access rules, mTLS",
     "view": "groundstation.commands.view:run|the flight in Foxglove: live WebSocket relay of the fleet, or a flight log",
     "log": {
         "plot": "groundstation.commands.logplot:run|plot an MCAP flight log to PNGs",

@@ -37,10 +37,18 @@ class AccessConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
     ground_stations: list[str] = []  # may query the mission key and e-stop; read like observers
     observers: list[str] = []  # may only read telemetry, events and vehicle liveliness
+    # On a router (``ringrotor-gs router``): the vehicles that connect to it, by vehicle id (= their
+    # certificate common name or user name); each may serve only its own keys.
+    vehicles: list[str] = []
 
     def __post_init__(self):
         for name in (*self.ground_stations, *self.observers):
             keys.check_gs_name(name)
+        for vid in self.vehicles:
+            keys.check_vehicle_id(vid)
+        clash = set(self.vehicles) & (set(self.ground_stations) | set(self.observers))
+        if clash:
+            raise ValueError(f"both a vehicle and a ground station/observer: {', '.join(sorted(clash))}")
         both = set(self.ground_stations) & set(self.observers)
         if both:
             raise ValueError(f"both a ground station and an observer: {', '.join(sorted(both))}")
@@ -162,6 +170,39 @@ def access_control(access: AccessConfig, by_cert: bool, by_user: bool,
             "policies": policies}
 
 
+def router_access_control(access: AccessConfig, by_cert: bool, by_user: bool) -> dict:
+    """The ``access_control`` section (default deny) of a router between ground stations and
+    vehicles: ground stations and observers get the rules of :func:`access_control` for every
+    vehicle; each listed vehicle may declare and answer only its own mission queryable, publish
+    only its own telemetry and events, hold only its own liveliness token, receive the e-stops
+    and mission queries meant for it and see the ground stations' tokens. Anyone else: nothing."""
+    acl = access_control(access, by_cert, by_user, vehicle_id=None)
+    rules, subjects, policies = acl["rules"], acl["subjects"], acl["policies"]
+    for vid in access.vehicles:
+        own = [keys.mission(vid)]
+        mine = [f"v:{vid}:{n}" for n in ("serve", "answer", "publish", "token", "estops", "watch", "queries",
+                                        "estops-out", "tokens-out", "subs-out")]
+        rules += [
+            _rule(mine[0], "ingress", ["declare_queryable"], own),
+            _rule(mine[1], "ingress", ["reply"], own),
+            _rule(mine[2], "ingress", ["put"], [keys.telemetry(vid), keys.events(vid)]),
+            _rule(mine[3], "ingress", ["liveliness_token"], [keys.alive(vid)]),
+            _rule(mine[4], "ingress", ["declare_subscriber"], [keys.GLOBAL_ESTOP, keys.estop(vid)]),
+            _rule(mine[5], "ingress", ["declare_liveliness_subscriber", "liveliness_query"], [keys.ALL_GS]),
+            _rule(mine[6], "egress", ["query"], own),
+            _rule(mine[7], "egress", ["put"], [keys.GLOBAL_ESTOP, keys.estop(vid)]),
+            _rule(mine[8], "egress", ["liveliness_token", "reply"], [keys.ALL_GS]),
+            _rule(mine[9], "egress", ["declare_subscriber"], [keys.telemetry(vid), keys.events(vid)]),
+        ]
+        ids = []
+        for kind, on in (("cert_common_names", by_cert), ("usernames", by_user)):
+            if on:
+                ids.append(f"{kind}:vehicle:{vid}")
+                subjects.append({"id": ids[-1], kind: [vid]})
+        policies.append({"id": f"vehicle:{vid}", "subjects": ids, "rules": mine})
+    return acl
+
+
 # ----------------------------------------------------------------------------- zenoh.Config
 def _read_password(path: str) -> str:
     try:
@@ -215,9 +256,10 @@ def to_zenoh(cfg: ZenohConfig, vehicle_id: str | None = None):
         if value is not None:
             items[f"transport/auth/usrpwd/{name}"] = value
     if cfg.access is not None:
-        items["access_control"] = access_control(
-            cfg.access, by_cert=bool(cfg.tls and cfg.tls.enable_mtls),
-            by_user=cfg.usrpwd_dictionary_file is not None, vehicle_id=vehicle_id)
+        build = router_access_control if cfg.mode == "router" else \
+            lambda a, **kw: access_control(a, vehicle_id=vehicle_id, **kw)
+        items["access_control"] = build(cfg.access, by_cert=bool(cfg.tls and cfg.tls.enable_mtls),
+                                        by_user=cfg.usrpwd_dictionary_file is not None)
     for key, value in items.items():
         try:
             z.insert_json5(key, json.dumps(value))

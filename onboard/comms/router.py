@@ -32,13 +32,16 @@ def run_router(config: ZenohConfig, stop: threading.Event) -> None:
 
 
 class RouterProcess:
-    """``with RouterProcess(port) as r:`` a router subprocess on tcp/127.0.0.1:port."""
+    """``with RouterProcess(port) as r:`` a router subprocess on tcp/127.0.0.1:port; with
+    ``config``: ``ringrotor-gs router --config FILE`` (``scheme`` "tls" for its tls/ endpoint)."""
 
-    def __init__(self, port: int, host: str = "127.0.0.1", start_timeout_s: float = 10.0):
+    def __init__(self, port: int, host: str = "127.0.0.1", start_timeout_s: float = 10.0,
+                 config: str | None = None, scheme: str = "tcp"):
         self.port, self.host = port, host
-        self.endpoint = f"tcp/{host}:{port}"
-        self._proc = subprocess.Popen(
-            [sys.executable, "-m", "onboard.comms.router", "--listen", self.endpoint])
+        self.endpoint = f"{scheme}/{host}:{port}"
+        argv = [sys.executable, "-m", "onboard.comms.router", "--listen", self.endpoint] if config is None else \
+            [sys.executable, "-m", "groundstation.cli", "router", "--config", config, "--listen", self.endpoint]
+        self._proc = subprocess.Popen(argv)
         try:
             self._wait_listening(start_timeout_s)
         except BaseException:
