@@ -13,6 +13,13 @@ from .conftest import REPO_ROOT
 
 pytestmark = pytest.mark.hil
 
+# Bounds: 2x the figures of docs/operations.md's measured bench hil run (60 s, simavr, load
+# average 3.5-5.8 on this 2-core VM): deadline misses 4.4 % of steps, tracking max 83 mm. (Runs
+# at load 12-15, when other engineers' suites shared the machine, missed 45-80 % of deadlines
+# and crashed: such a machine cannot run HIL, and a bound that accepted it would mean nothing.)
+MAX_MISS_FRACTION = 0.09
+MAX_TRACKING_M = 0.17
+
 HOP = """schema_version = 1
 mission_id = "hop"
 [[steps]]
@@ -53,12 +60,16 @@ def test_that_the_quick_hil_bench_reports_a_100_hz_loop_and_its_latency(tmp_path
     assert lp["steps"] > 100 * 10
     assert 9.5 < lp["period_ms"]["median"] < 10.5
     assert lp["period_ms"]["std"] < 5.0 and lp["jitter_abs_ms"]["p99"] < 25.0
-    assert 0 <= lp["deadline_misses"] < 0.25 * lp["steps"]
+    assert 0 <= lp["deadline_misses"] < MAX_MISS_FRACTION * lp["steps"]
     assert 0.0 < lp["latency_ms"]["median"] <= lp["latency_ms"]["p99"] < 60.0
     assert 0.0 < lp["solve_ms"]["median"] < 10.0
     assert r["sim_state_age_ms"]["estimator_latency"] > 0
     assert r["sim_state_age_ms"]["delay_above_running_min"]["n"] > 50
-    assert r["tracking_error_m"]["max"] < 0.3
+    # the sim's TRUE position against the reference (its truth log), over the whole flight
+    tr = r["tracking_error_m"]
+    assert tr["source"] == "sim truth" and tr["covered"] > 0.98, tr
+    assert tr["mean"] <= tr["max"] < MAX_TRACKING_M, tr
+    assert r["servo_board"] in ("simavr", "shared-lib")   # the board that ran, never "auto"
     assert not r["sim"]["crashed"]
     check_processes(r["processes"])
     assert r["service"]["fallback_steps"] == 0
@@ -79,7 +90,7 @@ def test_that_the_quick_soak_repeats_the_mission_and_reports_memory_over_time(tm
     assert r["reconnects"]["servo_link_samples"] >= 20 and r["reconnects"]["servo_link"] == 0
     assert r["reconnects"]["zenoh_telemetry_gaps"] == 0
     assert isinstance(r["deadline_misses"]["total"], int)
-    assert r["deadline_misses"]["total"] < 0.25 * r["deadline_misses"]["steps"]
+    assert r["deadline_misses"]["total"] < MAX_MISS_FRACTION * r["deadline_misses"]["steps"]
     check_processes(r["processes"])
     series = r["series"]["onboard"]
     assert len(series) >= 20 and series[0]["t_s"] < series[-1]["t_s"]
