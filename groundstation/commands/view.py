@@ -79,8 +79,15 @@ def check_bind(host: str, allow_insecure: bool) -> str:
 def start_server(args, name: str, **kw):
     import foxglove
 
+    from onboard.errors import LinkError
+
     ctx = foxglove.Context()
-    server = foxglove.start_server(name=name, host=args.bind, port=args.port, context=ctx, **kw)
+    try:
+        server = foxglove.start_server(name=name, host=args.bind, port=args.port, context=ctx, **kw)
+    except RuntimeError as exc:   # e.g. the port is taken
+        raise LinkError(f"cannot serve on {args.bind}:{args.port}: {str(exc).removeprefix('FoxgloveError: ')}") from None
+    if not ipaddress.ip_address(args.bind).is_loopback:
+        log.warning("serving the fleet unauthenticated on %s:%d (--allow-insecure)", args.bind, server.port)
     return ctx, server
 
 
