@@ -128,3 +128,29 @@ def test_that_view_log_serves_a_recorded_flight_with_foxglove_schemas_over_webso
                         ("/world", fx.SCENE_UPDATE), ("/log", fx.LOG)):
         errors = [e for msg in got[topic] for e in conforms(msg, fox[name])]
         assert not errors, (topic, errors[:5])
+
+
+def test_that_a_recorded_scene_draws_the_vehicle_at_the_logged_pose_and_size(tmp_path):
+    """The service's writer and scene recorder on a morphing, moving vehicle, read back with the
+    independent ``mcap`` reader (the HIL test does the same on a real flight)."""
+    from mcap.reader import make_reader
+
+    path = tmp_path / "flight.mcap"
+    _record(path)
+    by_topic: dict[str, list] = {}
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(topics=["/tf", "/scene", "/state"]):
+            by_topic.setdefault(channel.topic, []).append((message.log_time, json.loads(message.data), schema.name))
+    assert {s for _, _, s in by_topic["/tf"]} == {fx.FRAME_TRANSFORMS}
+    states = by_topic["/state"]
+    for t, m, _ in by_topic["/tf"]:
+        prev = [s for s in states if s[0] <= t][-1][1]     # the step's /state, logged just before
+        tr = m["transforms"][0]["translation"]
+        assert [tr["x"], tr["y"], tr["z"]] == prev["pos_enu_m"]
+    sizes = []
+    for t, m, _ in by_topic["/scene"]:
+        veh = next(e for e in m["entities"] if e["id"] == "rr7/vehicle")
+        extent = max(abs(c["pose"]["position"][k]) + c["size"][k] / 2 for c in veh["cubes"][:8] for k in "xy")
+        sizes.append((2 * extent, float(dict((kv["key"], kv["value"]) for kv in veh["metadata"])["size_m"])))
+    sizes = np.array(sizes)
+    assert np.abs(sizes[:, 0] - sizes[:, 1]).max() < 1.5e-3 and np.ptp(sizes[:, 1]) > 0.05   # it morphed
