@@ -185,7 +185,8 @@ def test_that_the_onboard_role_installs_alone_and_passes_its_preflight_against_t
     pty = sim.wait_status(lambda s: s.get("servo_pty"), 20.0, "the servo board pty")["servo_pty"]
     cfg = tmp_path / "onboard.toml"
     cfg.write_text(to_toml({
-        "schema_version": 1, "vehicle_id": "rr-role", "mavlink": {"url": sim.onboard_url},
+        "schema_version": 1, "vehicle_id": "rr-role",
+        "mavlink": {"url": sim.onboard_url, "px4_mixer": "passthrough"},   # the sim runs --mixer passthrough
         "servo": {"url": pty}, "log": {"dir": str(tmp_path / "logs")},
         "control": {"controller": "lqr"},   # the NMPC cache is the solver test's business
         "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_tcp_port()}"], "connect": []}}))
@@ -198,6 +199,7 @@ def test_that_the_onboard_role_installs_alone_and_passes_its_preflight_against_t
 
 def test_that_the_service_refuses_a_plaintext_lan_listener_unless_allowed(tmp_path, sim_vehicle):
     cfg = {"schema_version": 1, "vehicle_id": "rr-expose", "servo": {"enabled": False},
+           "mavlink": {"px4_mixer": "passthrough"},   # the sim runs --mixer passthrough
            "log": {"dir": str(tmp_path / "logs")}, "control": {"controller": "lqr"},
            "zenoh": {"mode": "peer", "listen": [f"tcp/0.0.0.0:{free_tcp_port()}"], "connect": []}}
     path = tmp_path / "onboard.toml"
