@@ -12,6 +12,11 @@ so a PARAM_SET acts at once:
   (climb = (t - 0.5) · 2 · WPNAV_SPEED_UP above 0.5, (0.5 - t) · 2 · -WPNAV_SPEED_DN below);
 - SET_ACTUATOR_CONTROL_TARGET: PX4 1.13 mixes it (unless the pass-through mixer is loaded),
   the others ignore it.
+- external vision (for the autopilot's estimator to fuse vision odometry, issue 11 §1):
+  :meth:`FirmwareRules.ev_delay_s` (EKF2_EV_DELAY ms, ArduPilot VISO_DELAY_MS) and
+  :meth:`FirmwareRules.vision_aiding` (what the parameters let the EKF take from vision:
+  EKF2_AID_MASK + EKF2_HGT_MODE on 1.13, EKF2_EV_CTRL + EKF2_HGT_REF from 1.14, VISO_TYPE +
+  EK3_SRC1_* on ArduPilot).
 """
 from __future__ import annotations
 
@@ -75,6 +80,29 @@ class FirmwareRules:
         if t >= 0.5:
             return (t - 0.5) * 2.0 * self.params.get("WPNAV_SPEED_UP") / 100.0
         return (0.5 - t) * 2.0 * -abs(self.params.get("WPNAV_SPEED_DN")) / 100.0
+
+    # ------------------------------------------------------------------ external vision
+    def ev_delay_s(self) -> float:
+        name = "VISO_DELAY_MS" if self.ardupilot else "EKF2_EV_DELAY"
+        return self.params.get(name) / 1000.0
+
+    def vision_aiding(self) -> dict[str, bool]:
+        """Which parts of a vision odometry message the EKF would fuse, per the parameters:
+        {"pos_xy", "pos_z", "vel", "yaw"} → bool; the height *reference* is vision only when
+        ``pos_z`` is true here (vision is the height source/reference)."""
+        p = self.params
+        if self.ardupilot:
+            ext, on = 6, p.get_int("VISO_TYPE") != 0
+            return {"pos_xy": on and p.get_int("EK3_SRC1_POSXY") == ext, "pos_z": on and p.get_int("EK3_SRC1_POSZ") == ext,
+                    "vel": on and (p.get_int("EK3_SRC1_VELXY") == ext or p.get_int("EK3_SRC1_VELZ") == ext),
+                    "yaw": on and p.get_int("EK3_SRC1_YAW") == ext}
+        if "EKF2_AID_MASK" in p:   # PX4 <= 1.13: bit 3 vision position, 4 vision yaw, 8 vision velocity
+            mask = p.get_int("EKF2_AID_MASK")
+            return {"pos_xy": bool(mask & 8), "pos_z": bool(mask & 8) and p.get_int("EKF2_HGT_MODE") == 3,
+                    "vel": bool(mask & 256), "yaw": bool(mask & 16)}
+        ctrl = p.get_int("EKF2_EV_CTRL")   # PX4 >= 1.14: bit 0 hpos, 1 vpos, 2 vel, 3 yaw
+        return {"pos_xy": bool(ctrl & 1), "pos_z": bool(ctrl & 2) and p.get_int("EKF2_HGT_REF") == 3,
+                "vel": bool(ctrl & 4), "yaw": bool(ctrl & 8)}
 
     # ------------------------------------------------------------------ modes on the wire
     def custom_mode(self, mode: FlightMode) -> int:

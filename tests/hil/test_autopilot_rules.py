@@ -131,3 +131,18 @@ def test_that_the_offboard_verdict_follows_the_firmware_matrix(firmware, version
         assert refusals == []
     else:
         assert len(refusals) == 1 and refused in refusals[0]
+
+
+@pytest.mark.parametrize("tables,expected,delay_s", [
+    ({}, {"pos_xy": False, "pos_z": False, "vel": False, "yaw": False}, 0.0),          # PX4 1.13 default: GPS
+    ({"params": {"EKF2_AID_MASK": 24, "EKF2_HGT_MODE": 3, "EKF2_EV_DELAY": 20.0}},
+     {"pos_xy": True, "pos_z": True, "vel": False, "yaw": True}, 0.020),
+    ({"autopilot": {"profile": "px4-1.15"}}, {"pos_xy": True, "pos_z": False, "vel": True, "yaw": True}, 0.0),
+    ({"autopilot": {"profile": "ardupilot-4.5"}, "params": {"VISO_TYPE": 1, "EK3_SRC1_POSXY": 6,
+                                                           "EK3_SRC1_POSZ": 6, "EK3_SRC1_YAW": 6}},
+     {"pos_xy": True, "pos_z": True, "vel": False, "yaw": True}, 0.010),              # VISO_DELAY_MS 10
+])
+def test_that_the_vision_parameters_decide_what_the_ekf_would_fuse(tables, expected, delay_s):
+    ap = autopilot(**tables)
+    assert ap.fw.vision_aiding() == expected
+    assert ap.fw.ev_delay_s() == pytest.approx(delay_s)
