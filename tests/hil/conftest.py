@@ -138,7 +138,8 @@ def sim_vehicle(processes, tmp_path):
     """Factory: ``sim_vehicle({"sim": {...}})`` → a started, ready :class:`SimVehicleHandle`."""
     count = 0
 
-    def start(config: dict | None = None, extra_args: tuple[str, ...] = (), ready_timeout_s: float = 15.0):
+    def start(config: dict | None = None, extra_args: tuple[str, ...] = (), ready_timeout_s: float = 15.0,
+              env: dict | None = None):
         nonlocal count
         count += 1
         cfg = {"schema_version": 1, **(config or {})}
@@ -154,7 +155,7 @@ def sim_vehicle(processes, tmp_path):
             argv += ["--servo-board", "none"]  # MAVLink-only tests need no board (the default is auto)
         if "mixer" not in cfg.get("autopilot", {}) and "--mixer" not in extra_args:
             argv += ["--mixer", "passthrough"]  # the tests' motor commands are per motor (px4-1.13 would mix them)
-        proc = processes(f"sim_vehicle_{count}", argv)
+        proc = processes(f"sim_vehicle_{count}", argv, env)
         handle = SimVehicleHandle(proc, status_path, onboard_port, gcs_port, cfg, truth_path)
 
         def ready():
