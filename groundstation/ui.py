@@ -75,7 +75,8 @@ def vehicle_table(t: Telemetry, age_s: float) -> Table:
     tab.add_row("mission", escape(f"{m.mission_id or '-'} [{m.state.value}] step {m.step_index} "
                            f"{m.step_name}  {100 * m.progress_frac:.0f} %"))
     tab.add_row("links", f"mavlink {t.mavlink.state} (rx {t.mavlink.rx}, err {t.mavlink.errors})  "
-                         f"servo {t.servo.state} (rx {t.servo.rx}, err {t.servo.errors})")
+                         f"servo {t.servo.state} (rx {t.servo.rx}, err {t.servo.errors})  "
+                         f"mocap {t.mocap.state} (rx {t.mocap.rx}, err {t.mocap.errors})")
     tab.add_row("solver", f"{t.solver.controller} {t.solver.status} {t.solver.solve_ms:.2f} ms")
     return tab
 

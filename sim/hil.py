@@ -120,6 +120,7 @@ class RigConfig:
     offboard_mode: str = "motors"
     autopilot: str = "px4-1.13"              # sim firmware profile (sim/autopilot/profiles.py)
     mixer: str | None = None                 # px4-1.13 mixer; None: passthrough for "motors", else airframe
+    estimate: str = "ev"                     # the sim autopilot's estimate: ev (from the service's mocap) | truth
     controller: str = "nmpc"
     zenoh: bool = True
     sim: dict = field(default_factory=dict)       # extra [sim]-level tables for the sim vehicle config
@@ -176,7 +177,8 @@ class HilRig:
         sim_cfg_path.write_text(toml_dump(sim_cfg))
         argv = [sys.executable, "-m", "sim.cli", "vehicle", "--config", str(sim_cfg_path), "--status-file",
                 str(self.sim_status_path), "--onboard-port", str(onboard_port), "--gcs-port", str(free_port()),
-                "--truth-log", str(self.truth_log_path)]
+                "--truth-log", str(self.truth_log_path),
+                "--estimate", c.estimate]
         if c.world:
             argv += ["--world", c.world]
         mixer = c.mixer or ("passthrough" if c.offboard_mode == "motors" else "airframe")
@@ -200,6 +202,9 @@ class HilRig:
             "control": {"controller": c.controller},
             "log": {"dir": str(self.log_dir)},
         }
+        if status.get("mocap"):   # the service reads the sim's Qualisys RT server and forwards ODOMETRY
+            service_cfg["mocap"] = {"enabled": True, "host": "127.0.0.1", "port": status["mocap"]["port"],
+                                    "body": status["mocap"]["body"], "rate_hz": status["mocap"]["rate_hz"]}
         for key, value in c.service.items():   # merge tables one level deep
             if isinstance(value, dict) and isinstance(service_cfg.get(key), dict):
                 service_cfg[key] = {**service_cfg[key], **value}

@@ -65,7 +65,9 @@ def run_experiment(key: str, mission: str, world: str, start_enu_m, workdir: Pat
 
     t0 = time.monotonic()
     sim = {"sim": {"initial_pos_enu_m": list(start_enu_m)}}
-    with HilRig(RigConfig(workdir=workdir / key, world=world, sim=sim, servo_board=servo_board)) as rig:
+    # estimate "ev": the sim autopilot knows its position only from the service's mocap ODOMETRY
+    with HilRig(RigConfig(workdir=workdir / key, world=world, sim=sim, servo_board=servo_board,
+                          estimate="ev")) as rig:
         proc = rig.gs("mission", "run", rig.cfg.vehicle_id, mission, "--timeout-s", "5")
         sim = rig.sim_status()
         rig.stop_service()
@@ -98,7 +100,7 @@ def run_builtin_sequence(workdir: Path, plots: bool) -> dict:
 
     t0 = time.monotonic()
     with HilRig(RigConfig(workdir=workdir / "builtin", zenoh=False, autostart="builtin", exit_when_done=True,
-                          duration_s=150)) as rig:
+                          duration_s=150, estimate="ev")) as rig:
         rc = rig.service.wait(180)
         sim = rig.sim_status()
         logs = rig.flight_logs()

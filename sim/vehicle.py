@@ -31,6 +31,7 @@ from sim.autopilot.estimate import EstimateSource
 from sim.autopilot.faults import FaultSchedule
 from sim.autopilot.server import MavlinkServer, Snapshot
 from sim.battery import Battery, PowerModel
+from sim.mocap.metrics import EstimateMetrics
 from sim.plant import Plant, PlantConfig
 from sim.world import World, load_world
 
@@ -110,6 +111,20 @@ class SimVehicle:
             self._object_states = [o.state for o in self.world.objects]
         self.faults = FaultSchedule(c.faults, c.sim.seed)
         self.estimator = EstimateSource(c.estimate, c.sim.seed)
+        self.ev = self.mocap = None
+        if c.estimate.source == "ev":   # the autopilot fuses vision + its IMU; it never reads the truth pose
+            from sim.mocap.ev_fusion import EvFusion
+
+            self.ev = EvFusion(c.estimate.ev, c.sim.seed)
+            self._ev_every = max(1, int(round(c.sim.physics_rate_hz / c.estimate.ev.imu_rate_hz)))
+        if c.mocap.enabled:
+            from sim.mocap.qtm_server import QtmRtServer
+
+            try:
+                self.mocap = QtmRtServer(c.mocap, c.sim.seed)
+            except OSError as exc:
+                raise ConfigError(f"mocap.port: cannot bind {c.mocap.bind_host}:{c.mocap.port}: {exc.strerror}") from None
+        self.metrics = EstimateMetrics()
         self.battery = Battery(c.battery, PowerModel(c.battery.power, self.model.size_min_m, self.model.size_max_m))
         self.autopilot = Autopilot(c, self.model, c.sim.initial_pos_enu_m, c.sim.initial_yaw_enu_rad)
         m = c.mavlink
@@ -130,6 +145,27 @@ class SimVehicle:
                 raise ConfigError(f"mavlink.{name}_bind_port: cannot bind {m.bind_host}:{port}: {exc.strerror}") from None
         self.server = MavlinkServer(c, self.autopilot, self.endpoints,
                                     set_size=self._set_size_normalised if self.board is None else None)
+        self._wall0 = time.monotonic()
+        self._now_s = 0.0
+        self.server.clock = self.autopilot_clock_s
+        if self.ev is not None:
+            self.server.on_vision = self._on_vision
+
+    def autopilot_clock_s(self) -> float:
+        """The autopilot's boot clock (wall time, as a flight controller's timer): TIMESYNC
+        answers and vision stamps are in it. The physics runs on sim time, which falls behind
+        when the host is overloaded; vision samples are mapped onto sim time by their age."""
+        return time.monotonic() - self._wall0
+
+    def _on_vision(self, sample) -> bool:
+        import dataclasses
+
+        age_s = self.autopilot_clock_s() - sample.t_meas_s
+        sample = dataclasses.replace(sample, t_rx_s=self._now_s, t_meas_s=self._now_s - age_s)
+        fused = self.ev.on_vision(sample)
+        if fused and self.mocap is not None:
+            self.metrics.vision_arrived(sample, self.mocap.captures)
+        return fused
 
     def _set_size_normalised(self, value: float) -> float:
         """DO_SET_ACTUATOR without a servo board: -1 = S, +1 = L, through the plant's size model."""
@@ -145,6 +181,8 @@ class SimVehicle:
             self.truth_log.close()
         for ep in self.endpoints.values():
             ep.close()
+        if self.mocap is not None:
+            self.mocap.close()
         if self.board is not None:
             try:
                 self.board.stop()
@@ -162,6 +200,9 @@ class SimVehicle:
                   for n, ep in self.endpoints.items()]
         if self.board is not None:
             parts.append(f"servo board {self.board.kind} on pty {self.board.pty_path}")
+        if self.mocap is not None:
+            parts.append(f"mocap QTM RT tcp {self.cfg.mocap.bind_host}:{self.mocap.port} ({self.cfg.mocap.rate_hz:g} Hz)")
+        parts.append(f"estimate {self.cfg.estimate.source}")
         return "; ".join(parts)
 
     def run(self, duration_s: float | None = None) -> None:
@@ -196,12 +237,26 @@ class SimVehicle:
     def tick(self) -> None:
         """One physics step: MAVLink in/out, autopilot, plant, world, battery."""
         now = self.steps * self.dt_s
+        self._now_s = now
         truth = self.plant.state()
-        est = self.estimator.push(truth)
+        dropout = self.faults.estimate_dropout(now)
+        if self.ev is None:
+            est, valid, att_valid = self.estimator.push(truth), not dropout, None
+        else:
+            if self.ev.latest is None or self.steps % self._ev_every == 0:   # the IMU rate (decimated)
+                self.ev.push(truth, self.dt_s * self._ev_every)
+            est = self.ev.latest
+            pos_valid = self.ev.local_position_valid(now)
+            valid, att_valid = pos_valid and not dropout, not dropout
+            self.autopilot.local_position_valid = pos_valid   # an estimate_dropout fault hides the streams only
+            self.metrics.step(now, est, truth, valid)
+        if self.mocap is not None:
+            self.mocap.step(now, truth.pos_enu_m, truth.quat_wxyz, tracked=not self.faults.mocap_dropout(now),
+                            frozen=self.faults.mocap_freeze(now))
         for f in self.faults.newly_active(now):
             self.autopilot.report(4, f"fault injected: {f.kind}")
-        snap = Snapshot(now, est, not self.faults.estimate_dropout(now), truth, self.battery,
-                        _tilt_rad(truth.quat_wxyz), self.plant.thrust_cmd_n.copy())
+        snap = Snapshot(now, est, valid, truth, self.battery, _tilt_rad(truth.quat_wxyz),
+                        self.plant.thrust_cmd_n.copy(), att_valid)
         self.server.step(snap)
         self.plant.motor_scale = self.faults.motor_scale(now)
         self.plant.size_stuck = self.faults.servo_stuck(now)
@@ -288,7 +343,9 @@ class SimVehicle:
             "thrusts_nominal_n": self.plant.thrusts_n.round(4).tolist(),   # what healthy rotors would give
             "motor_scale": self.plant.motor_scale.round(4).tolist(),
             "mass_kg": round(self.plant.mass_kg, 4),
-            "estimate_valid": not self.faults.estimate_dropout(self.steps * self.dt_s),
+            "estimate_valid": not self.faults.estimate_dropout(self.steps * self.dt_s) and self.autopilot.local_position_valid,
+            "estimate": self._estimate_status(),
+            "mocap": self.mocap.status() if self.mocap is not None else None,
             "faults_active": sorted({f.kind for f in self.faults.faults if f.active(self.steps * self.dt_s)}),
             "size_target_m": round(self.plant.size_target_m, 4),
             "motor_outputs": self.server.motor_outputs(self.plant.thrust_cmd_n).round(4).tolist(),
@@ -309,6 +366,18 @@ class SimVehicle:
             "failed": self.failed,
             "failures": self.failures[-10:],
         }
+
+    def _estimate_status(self) -> dict:
+        now = self.steps * self.dt_s
+        out = {"source": self.cfg.estimate.source, "vision_ignored": self.server.vision_ignored}
+        if self.ev is not None:
+            ev = self.ev
+            out.update({"local_position_valid": ev.local_position_valid(now), "aiding": ev.aiding(now),
+                        "vision_samples": ev.samples, "vision_rejected": ev.samples_rejected, "resets": ev.resets,
+                        "ev_delay_s": self.cfg.estimate.ev.ev_delay_s,
+                        "last_vision_age_s": round(now - ev.last_ev_s, 4) if ev.initialised else None,
+                        **self.metrics.summary()})
+        return out
 
     def _write_status(self, stopped: bool = False) -> None:
         data = self.status()
@@ -344,6 +413,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(per-motor commands, what offboard_mode motors needs)")
     p.add_argument("--truth-log", metavar="FILE", help="write the true pose at 100 Hz here (CSV, host monotonic "
                                                        "clock; for tests and benches, sim/truth_log.py)")
+    p.add_argument("--estimate", choices=["ev", "truth"],
+                   help="the autopilot's estimate: ev = its IMU fused with the vision odometry it receives "
+                        "(default, as a real PX4/ArduPilot); truth = truth plus noise, for a sim used alone")
+    p.add_argument("--mocap-port", type=int, help="TCP port of the simulated Qualisys RT server (0 = ephemeral)")
 
 
 def config_with_overrides(args) -> SimVehicleConfig:
@@ -383,6 +456,12 @@ def config_with_overrides(args) -> SimVehicleConfig:
                                     ("mixer", getattr(args, "mixer", None))) if v}
     if ap_changes:
         cfg = msgspec.structs.replace(cfg, autopilot=msgspec.structs.replace(cfg.autopilot, **ap_changes))
+    if getattr(args, "estimate", None):
+        cfg = msgspec.structs.replace(cfg, estimate=msgspec.structs.replace(cfg.estimate, source=args.estimate))
+    if getattr(args, "mocap_port", None) is not None:
+        if not 0 <= args.mocap_port <= 65535:
+            raise ConfigError(f"--mocap-port {args.mocap_port}: not a TCP port")
+        cfg = msgspec.structs.replace(cfg, mocap=msgspec.structs.replace(cfg.mocap, port=args.mocap_port))
     return cfg
 
 

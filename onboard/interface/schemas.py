@@ -94,6 +94,9 @@ class Telemetry(_Strict):
     solver: SolverStats = SolverStats()
     # the reference path ahead (world ENU, now first; a few points of the controller's horizon)
     path_ahead_enu_m: list[Vec3] = []
+    # motion capture: state = health (off/waiting/ok/lost/frozen), rx = good frames, tx = ODOMETRY
+    # forwarded, errors = dropouts + frozen frames + jumps, reconnects = to the mocap system
+    mocap: LinkStatus = LinkStatus(state="off")
 
 
 # ----------------------------------------------------------------------------- events

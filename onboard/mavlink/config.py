@@ -27,6 +27,7 @@ class MavlinkLinkConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True)
     command_retries: Annotated[int, msgspec.Meta(ge=0, le=10)] = 3
     signing_key_hex: str | None = None  # 64 hex digits; never logged
     accept_unsigned: bool = False      # with a key: also accept unsigned messages (migration only)
+    timesync_period_s: Pos = 1.0       # TIMESYNC requests to the autopilot (clock offset for ODOMETRY stamps)
 
     def __post_init__(self):
         if not (self.url.startswith(("udpin:", "udpout:", "udp:", "serial:", "/dev/"))):

@@ -36,6 +36,7 @@ from onboard.frames import (
 from onboard.mavlink import ardupilot
 from onboard.mavlink.config import MavlinkLinkConfig
 from onboard.mavlink.signing import SigningMAVLink
+from onboard.mavlink.timesync import Timesync
 from onboard.mavlink.wire import DatagramTooLarge, bad_kind, finite, parse_datagram
 from onboard.service.ports import StateEstimate  # the one state type (a leaf module: types and protocols)
 from onboard.mavlink.px4 import (
@@ -149,6 +150,7 @@ class MavlinkLink:
         self._t0 = time.monotonic()
         self._rejected = 0
         self._listeners: dict[str, list[Callable]] = {}
+        self.timesync = Timesync()
 
     # ------------------------------------------------------------ lifecycle
     def __enter__(self) -> "MavlinkLink":
@@ -340,6 +342,17 @@ class MavlinkLink:
             self._time_us() // 1000 & 0xFFFFFFFF, cfg.target_system, cfg.target_component, 128, [1.0, 0.0, 0.0, 0.0],
             *frd, min(max(float(thrust_norm), 0.0), 1.0)))
 
+    def send_odometry(self, t_autopilot_s: float, pos_ned_m, q_ned_frd, vel_frd_m_s, rate_frd_rad_s,
+                      pose_covariance, reset_counter: int, quality: int) -> None:
+        """External vision as PX4 EKF2 / ArduPilot EKF3 take it: ODOMETRY, frame_id
+        MAV_FRAME_LOCAL_FRD, child_frame_id MAV_FRAME_BODY_FRD, ``time_usec`` in the autopilot's
+        clock, ``pose_covariance`` the 21-entry upper triangle (NaN first entry: unknown)."""
+        self._send(self._conn.mav.odometry_encode(
+            max(0, int(t_autopilot_s * 1e6)), mavlink2.MAV_FRAME_LOCAL_FRD, mavlink2.MAV_FRAME_BODY_FRD,
+            *[float(v) for v in pos_ned_m], [float(v) for v in q_ned_frd], *[float(v) for v in vel_frd_m_s],
+            *[float(v) for v in rate_frd_rad_s], [float(v) for v in pose_covariance], [math.nan] * 21,
+            int(reset_counter) % 256, mavlink2.MAV_ESTIMATOR_TYPE_MOCAP, int(quality)))
+
     def _time_us(self) -> int:
         return int((time.monotonic() - self._t0) * 1e6)
 
@@ -358,9 +371,16 @@ class MavlinkLink:
     def _run(self) -> None:
         cfg = self.config
         next_hb = 0.0
+        next_sync = 0.0
         conn = self._conn
         while not self._stop.is_set():
             now = time.monotonic()
+            if now >= next_sync and self._state == MavlinkLinkState.CONNECTED:
+                next_sync = now + cfg.timesync_period_s
+                try:
+                    self._send(conn.mav.timesync_encode(0, Timesync.request_ts1_ns(now)))
+                except LinkError as exc:
+                    log.debug("timesync not sent: %s", exc)
             if now >= next_hb:
                 next_hb = now + cfg.heartbeat_period_s
                 try:
@@ -556,8 +576,28 @@ class MavlinkLink:
 
     def _on_statustext(self, msg, now: float) -> None:
         text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+        text = text.rstrip("\0")
+        if getattr(msg, "id", 0):        # MAVLink 2 chunks of a text over 50 characters
+            chunks = self.__dict__.setdefault("_text_chunks", {})
+            parts = chunks.setdefault(msg.id, {})
+            parts[msg.chunk_seq] = text
+            if len(text) == 50 and len(parts) < 4:
+                return
+            text = "".join(parts[k] for k in sorted(parts))
+            chunks.pop(msg.id, None)
         log.info("autopilot: %s", text)
         self._status = replace(self._status, status_texts=(*self._status.status_texts[-9:], text))
+
+    def _on_timesync(self, msg, now: float) -> None:
+        if msg.tc1 != 0:
+            self.timesync.on_reply(msg.tc1, msg.ts1, now)
+            return
+        # the autopilot's own request: answer in the clock our stamps use (see timesync.py)
+        t = self.timesync.autopilot_time_s(now)
+        try:
+            self._send(self._conn.mav.timesync_encode(int((now if t is None else t) * 1e9), msg.ts1))
+        except LinkError as exc:
+            log.debug("timesync answer not sent: %s", exc)
 
     def _on_named_value_int(self, msg, now: float) -> None:
         name = msg.name if isinstance(msg.name, str) else msg.name.decode(errors="replace")

@@ -40,7 +40,7 @@ class MocapSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     lab_origin_enu_m: Vec3 = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
     flu_to_body_wxyz: Quat = msgspec.field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0])
     # Quality checks (onboard.mocap.monitor)
-    lost_after_s: Pos = 0.1                     # no good frame this long: mocap LOST
+    lost_after_s: Pos = 0.3                     # no good frame this long: mocap LOST (10 ms at 100 Hz: 30 frames)
     frozen_after_frames: Annotated[int, msgspec.Meta(ge=2)] = 5   # identical poses in a row: frozen
     max_speed_m_s: Pos = 10.0                   # faster than this between frames: a jump
     max_rate_rad_s: Pos = 30.0
@@ -52,6 +52,7 @@ class MocapSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # The controller's state: the autopilot's fused estimate (mocap → ODOMETRY → EKF2/EKF3), or a
     # fusion on the onboard computer of the mocap pose with the autopilot's IMU (HIGHRES_IMU).
     state_source: Literal["autopilot", "onboard"] = "autopilot"
+    gate_state: bool = True                    # "autopilot": its estimate counts as stale while mocap is lost
 
     def __post_init__(self):
         for name in ("lab_to_enu_wxyz", "flu_to_body_wxyz"):

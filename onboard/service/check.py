@@ -290,9 +290,16 @@ def check_exposure(t: Target) -> tuple[Verdict, str]:
     return (Verdict.WARN if e.waived else Verdict.PASS), e.describe()
 
 
+def check_mocap_lazy(t: Target) -> tuple[Verdict, str]:
+    from onboard.mocap.check import check_mocap   # lazy: qtm-rt only when [mocap] is on
+
+    return check_mocap(t)
+
+
 CHECKS: tuple[tuple[str, Callable[[Target], tuple[Verdict, str]]], ...] = (
     ("mavlink", check_mavlink), ("servo", check_servo), ("solver", check_solver),
     ("log_dir", check_log_dir), ("zenoh", check_zenoh), ("exposure", check_exposure),
+    ("mocap", check_mocap_lazy),
 )
 
 

@@ -47,6 +47,7 @@ from onboard.interface.missionfile import load_limits, read_toml
 from onboard.missions.config import ExecutorConfig
 from onboard.missions.planning import ServoPlanModel
 from onboard.servo.model import SERVO_MODEL
+from onboard.mocap.config import MocapSection
 
 SCHEMA_VERSION = 1
 PosFloat = Annotated[float, msgspec.Meta(gt=0)]
@@ -133,6 +134,7 @@ class ServiceConfig(_S):
     geofence: Geofence = Geofence()             #   (onboard.interface.missionfile.load_limits)
     nmpc: NmpcConfig = NmpcConfig()             # onboard/control/nmpc/config.py (docs/nmpc.md)
     executor: ExecutorConfig = ExecutorConfig()  # onboard/missions/config.py
+    mocap: MocapSection = MocapSection()        # motion capture → ODOMETRY (onboard/mocap/config.py)
     zenoh: dict[str, Any] | None = None        # onboard.comms.config.ZenohConfig; None = no Zenoh
 
 

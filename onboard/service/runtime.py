@@ -59,6 +59,7 @@ class Service:
         self.servo = None
         self.endpoint = None
         self.flightlog = None
+        self.mocap = None
         self.loop = None
         self.executor = None
         self._closed = False
@@ -97,6 +98,10 @@ class Service:
                                                         self.mavlink_section.px4_mixer)
         log.info("autopilot: %s", self.autopilot_info.summary())
         self.autopilot = AutopilotPortAdapter(self.link)
+        if cfg.mocap.enabled:
+            from onboard.mocap.runtime import open_mocap
+
+            self.mocap, self.autopilot = open_mocap(cfg.mocap, self.link, self.autopilot)
         if cfg.servo.enabled:
             from onboard.servo.port import open_servo_port
 
@@ -146,7 +151,11 @@ class Service:
 
     def describe(self) -> str:
         info = self.autopilot_info
-        return (f"mavlink {self.link_cfg.url} ({info.name if info else 'autopilot not probed'}), servo {self.servo_url if self.servo else 'off'}, "
+        mocap = (f"mocap {self.cfg.mocap.system} {self.cfg.mocap.host}:{self.cfg.mocap.port} body "
+                 f"{self.cfg.mocap.body!r} → ODOMETRY, state from {self.cfg.mocap.state_source}"
+                 if self.mocap is not None else "mocap off")
+        return (f"mavlink {self.link_cfg.url} ({info.name if info else 'autopilot not probed'}), {mocap}, "
+                f"servo {self.servo_url if self.servo else 'off'}, "
                 f"controller {self.cfg.control.controller} (fallback {self.cfg.control.fallback}), "
                 f"offboard {self.mavlink_section.offboard_mode}, zenoh {'on' if self.endpoint else 'off'}")
 
@@ -233,6 +242,15 @@ class Service:
         scene = self.loop.scene if self.loop is not None else None
         return scene.payload_view(payload) if scene is not None else payload_view(payload, self.executor.catalogue)
 
+    def _mocap_status(self, link_status):
+        if self.mocap is None:
+            return link_status(state="off")
+        m = self.mocap.monitor
+        c = m.counters
+        return link_status(state=m.health().value, rx=c.good_frames, tx=self.mocap.forwarded,
+                           errors=c.dropouts + c.frozen_frames + c.jumps,
+                           reconnects=max(0, getattr(self.mocap.source, "connects", 1) - 1))
+
     def _telemetry(self, loop, snap) -> None:
         import msgspec
 
@@ -264,6 +282,7 @@ class Service:
             solver=SolverStats(controller=loop.active_controller, status=out.status.value if out else "",
                                solve_ms=float(out.solve_ms) if out else 0.0),
             path_ahead_enu_m=self._path_ahead(loop.last_ref),
+            mocap=self._mocap_status(LinkStatus),
         )
         if payload is not None:
             view = self._payload_view(payload)
@@ -297,7 +316,7 @@ class Service:
         if self._closed:
             return
         self._closed = True
-        for name in ("endpoint", "servo", "link"):
+        for name in ("endpoint", "servo", "mocap", "link"):
             obj = getattr(self, name)
             if obj is not None:
                 try:
@@ -325,6 +344,7 @@ class Service:
             "latency_ms": {"median": pct(st.latency_ms, 50), "p99": pct(st.latency_ms, 99)},
             "events": [{"t_s": t, "kind": k, "message": m} for t, k, m in loop.events],
             "mission": self.executor.status().state.value if self.executor else None,
+            "mocap": self.mocap.stats() if self.mocap is not None else None,
             "flightlog": str(self.flightlog.path) if self.flightlog is not None and hasattr(self.flightlog, "path") else None,
         }
         Path(path).write_text(json.dumps(data, indent=1, default=lambda o: None if isinstance(o, float) and not math.isfinite(o) else str(o)))

@@ -37,6 +37,12 @@ log = logging.getLogger(__name__)
 HOLD_MODES = {FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.MANUAL, FlightMode.STABILIZED,
               FlightMode.AUTO_LOITER}
 SETTABLE_MODES = HOLD_MODES | {FlightMode.OFFBOARD, FlightMode.AUTO_TAKEOFF, FlightMode.AUTO_LAND}
+# Modes that need a local position estimate (PX4 mode_req_local_position; the sim asks it of
+# offboard whatever the setpoint type), and PX4's names for them (mode_util::nav_state_names).
+NEEDS_LOCAL_POSITION = {FlightMode.POSCTL, FlightMode.OFFBOARD, FlightMode.AUTO_LOITER, FlightMode.AUTO_TAKEOFF}
+PX4_MODE_NAMES = {FlightMode.POSCTL: "Position", FlightMode.OFFBOARD: "Offboard", FlightMode.AUTO_LOITER: "Hold",
+                  FlightMode.AUTO_TAKEOFF: "Takeoff", FlightMode.AUTO_LAND: "Land", FlightMode.ALTCTL: "Altitude",
+                  FlightMode.MANUAL: "Manual", FlightMode.STABILIZED: "Stabilized"}
 
 
 class Result(enum.IntEnum):
@@ -98,6 +104,7 @@ class Autopilot:
         self._takeoff_goal_z_m = 0.0
         self.events: list[tuple[int, str]] = []   # (MAV_SEVERITY, text), drained by the server
         self.kill_count = 0
+        self.local_position_valid = True   # set every step by the vehicle (False: no vision, --estimate ev)
 
     # --------------------------------------------------------------- helpers
     def report(self, severity: int, text: str) -> None:
@@ -150,6 +157,10 @@ class Autopilot:
             return Result.ACCEPTED
         if self.crashed or not self.landed:
             return Result.DENIED
+        if not self.local_position_valid and self.mode in NEEDS_LOCAL_POSITION:
+            self.report(2, "Preflight Fail: No valid local position estimate")
+            self.report(2, "Arming denied: Resolve system health failures first")
+            return Result.TEMPORARILY_REJECTED
         self.armed = True
         self.has_flown = False
         self._armed_since_s = now_s
@@ -184,6 +195,9 @@ class Autopilot:
     def request_mode(self, mode: FlightMode, now_s: float, est: Estimate | None) -> Result:
         if mode not in SETTABLE_MODES:
             return Result.UNSUPPORTED
+        if not self.local_position_valid and mode in NEEDS_LOCAL_POSITION:
+            self.report(2, f"Switching to {PX4_MODE_NAMES[mode]} is currently not available")
+            return Result.TEMPORARILY_REJECTED
         if mode == FlightMode.OFFBOARD and self.fw.stream_needed_to_enter_offboard \
                 and not self.setpoint_streaming(now_s):
             self.report(4, "offboard denied: no setpoint stream")
@@ -262,6 +276,10 @@ class Autopilot:
         if (self._failsafe_since_s is not None and self.mode == FlightMode.AUTO_LOITER
                 and now_s - self._failsafe_since_s >= ob.hold_time_s):
             self.report(3, "failsafe: hold time over, landing")
+            self._set_mode(FlightMode.AUTO_LAND, now_s, est)
+        if (not self.local_position_valid and not self.landed and self.mode in NEEDS_LOCAL_POSITION
+                and self.mode != FlightMode.OFFBOARD):
+            self.report(2, "Failsafe: no local position, landing")
             self._set_mode(FlightMode.AUTO_LAND, now_s, est)
         if battery_depleted and ap.low_battery_land and not self.landed and self.mode != FlightMode.AUTO_LAND:
             self.report(2, "failsafe: battery depleted, landing")

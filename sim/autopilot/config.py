@@ -14,6 +14,7 @@ import msgspec
 
 from onboard.errors import ConfigError
 from sim.battery import BatteryConfig
+from sim.mocap.config import MocapServerCfg
 from onboard.interface.missionfile import read_toml
 
 SCHEMA_VERSION = 1
@@ -177,8 +178,33 @@ class AutopilotCfg(_S):
     gains: ControlGains = msgspec.field(default_factory=ControlGains)
 
 
+class EvCfg(_S):
+    """``[estimate.ev]``: the autopilot's IMU + external-vision fusion (sim/mocap/ev_fusion.py)."""
+
+    ev_delay_s: Annotated[float, msgspec.Meta(ge=0, le=0.3)] = 0.0   # PX4 EKF2_EV_DELAY (default 0 ms)
+    imu_rate_hz: Annotated[float, msgspec.Meta(ge=50, le=5000)] = 250.0   # filter prediction rate (≤ physics)
+    ev_timeout_s: Pos = 0.2            # no vision sample this long: not aiding (dead reckoning)
+    no_aid_timeout_s: Pos = 5.0        # dead reckoning this long: local position invalid (EKF2_NOAID_TOUT)
+    pos_bandwidth_rad_s: Pos = 8.0     # observer bandwidth of the position/velocity correction
+    att_bandwidth_rad_s: Pos = 4.0
+    gyro_bias_gain: NonNeg = 0.5
+    gyro_noise_rad_s_rt_hz: NonNeg = 0.0003     # ICM-42688-class IMU (Kakute H7)
+    acc_noise_m_s2_rt_hz: NonNeg = 0.002
+    gyro_bias_rad_s: NonNeg = 0.005             # per-axis turn-on bias, 1 sigma
+    acc_bias_m_s2: NonNeg = 0.05
+    baro_noise_m: NonNeg = 0.05
+    baro_drift_m_rt_s: NonNeg = 0.01
+    baro_gain_1_s: Pos = 1.0
+    mag_yaw_error_rad: NonNeg = math.radians(3.0)   # heading at power-on, before vision sets it
+
+
 class EstimateCfg(_S):
-    """Motion-capture-like state estimate reported over MAVLink (and used by the autopilot)."""
+    """The autopilot's state estimate. ``source = "ev"``: its own fusion of the vision odometry
+    it receives with its simulated IMU (no truth); ``"truth"``: truth delayed by ``latency_s`` plus
+    mocap-like noise (a sim used on its own, e.g. by a ground station or a MAVSDK script)."""
+
+    source: Literal["ev", "truth"] = "ev"
+    ev: EvCfg = msgspec.field(default_factory=EvCfg)
 
     pos_noise_m: NonNeg = 0.001
     att_noise_rad: NonNeg = math.radians(0.5)
@@ -189,7 +215,7 @@ class EstimateCfg(_S):
 
 
 FaultKind = Literal["packet_loss", "packet_delay", "packet_reorder", "link_down", "estimate_dropout", "motor_loss",
-                    "servo_stuck"]
+                    "servo_stuck", "mocap_dropout", "mocap_freeze"]
 
 
 class FaultCfg(_S):
@@ -233,6 +259,7 @@ class SimVehicleConfig(_S):
     estimate: EstimateCfg = msgspec.field(default_factory=EstimateCfg)
     battery: BatteryConfig = msgspec.field(default_factory=BatteryConfig)
     world: WorldRef = msgspec.field(default_factory=WorldRef)
+    mocap: MocapServerCfg = msgspec.field(default_factory=MocapServerCfg)
     faults: list[FaultCfg] = []
     params: dict[str, float] = {}    # boot values of the profile's parameters (names checked at start)
 

@@ -41,6 +41,14 @@ class FaultSchedule:
     def estimate_dropout(self, now_s: float) -> bool:
         return any(True for _ in self._active("estimate_dropout", now_s))
 
+    def mocap_dropout(self, now_s: float) -> bool:
+        """The mocap system loses the body (frames carry NaN, as QTM sends an untracked body)."""
+        return any(True for _ in self._active("mocap_dropout", now_s))
+
+    def mocap_freeze(self, now_s: float) -> bool:
+        """The mocap pipeline is stuck: it keeps sending its last pose."""
+        return any(True for _ in self._active("mocap_freeze", now_s))
+
     def servo_stuck(self, now_s: float) -> bool:
         return any(True for _ in self._active("servo_stuck", now_s))
 

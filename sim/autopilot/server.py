@@ -93,11 +93,12 @@ class Snapshot:
 
     now_s: float
     est: Estimate
-    est_valid: bool          # False during an injected estimate dropout
+    est_valid: bool          # False during an injected estimate dropout (or no local position, --estimate ev)
     truth: PlantState
     battery: Battery
     tilt_rad: float
     thrust_cmd_n: np.ndarray   # the autopilot's motor command (what ACTUATOR_OUTPUT_STATUS reports)
+    att_valid: bool | None = None   # attitude/IMU streams without a local position (None: as est_valid)
 
 
 class _Link:
@@ -137,6 +138,9 @@ class MavlinkServer:
         self.commands_unsupported = 0
         self._set_size = set_size
         self._snap: Snapshot | None = None
+        self.on_vision = None          # --estimate ev: called with each fused vision sample (sim/mocap)
+        self.clock = None              # the autopilot's boot clock for TIMESYNC (None: sim time)
+        self.vision_ignored = 0
 
     # ------------------------------------------------------------------ loop
     def step(self, snap: Snapshot) -> None:
@@ -156,7 +160,8 @@ class MavlinkServer:
                     link.endpoint.stats.rx_rejected += 1
         events, self.ap.events = self.ap.events, []
         for severity, text in events:
-            self._broadcast(self._enc.statustext_encode(severity, text[:50].encode()), now)
+            for msg in self._statustexts(severity, text):
+                self._broadcast(msg, now)
         if now >= self._next_heartbeat_s:
             self._next_heartbeat_s = now + 1.0
             self._broadcast(self.heartbeat(), now)
@@ -166,6 +171,17 @@ class MavlinkServer:
                     link.next_due_s[name] = max(due + link.period_s[name], now)
                     for msg in self.build(name, snap):
                         link.endpoint.send(msg, now)
+
+    def _statustexts(self, severity: int, text: str) -> list:
+        """One STATUSTEXT, or chunks (MAVLink 2 id + chunk_seq) for texts over 50 characters."""
+        data = text.encode()[:200]
+        if len(data) <= 50:
+            return [self._enc.statustext_encode(severity, data)]
+        self._statustext_id = getattr(self, "_statustext_id", 0) % 65535 + 1
+        chunks = [data[i:i + 50] for i in range(0, len(data), 50)]
+        if len(chunks[-1]) == 50:
+            chunks.append(b"")     # a full last chunk: an empty one ends the text
+        return [self._enc.statustext_encode(severity, c, self._statustext_id, i) for i, c in enumerate(chunks)]
 
     def _broadcast(self, msg, now_s: float) -> None:
         for link in self.links.values():
@@ -233,6 +249,29 @@ class MavlinkServer:
             if not self._for_us(msg.target_system):
                 return _Verdict.TAKEN
             return _Verdict.TAKEN if self._attitude_target(msg, snap.now_s) else _Verdict.REJECTED
+        if mtype in ("ODOMETRY", "VISION_POSITION_ESTIMATE", "TIMESYNC"):
+            return self._ev_message(link, msg, addr, snap.now_s)
+        return _Verdict.TAKEN
+
+    def _ev_message(self, link: _Link, msg, addr, now_s: float) -> "_Verdict":
+        """External vision into the estimator (sim/mocap/ev_input.py), TIMESYNC answers."""
+        from sim.mocap.ev_input import timesync_reply, vision_from_message
+
+        if self.clock is not None:
+            now_s = self.clock()
+        if msg.get_type() == "TIMESYNC":
+            reply = timesync_reply(self._enc, msg, now_s)
+            if reply is not None:
+                link.endpoint.send(reply, now_s, to=addr)
+            return _Verdict.TAKEN
+        if self.on_vision is None:
+            return _Verdict.TAKEN        # --estimate truth: vision is not used
+        sample, why = vision_from_message(msg, now_s)
+        if sample is None or not self.on_vision(sample):
+            self.vision_ignored += 1
+            if why:
+                log.debug("vision sample not fused: %s", why)
+            return _Verdict.REJECTED if sample is None and "frame_id" not in why else _Verdict.TAKEN
         return _Verdict.TAKEN
 
     def _attitude_target(self, msg, now_s: float) -> bool:
@@ -367,8 +406,10 @@ class MavlinkServer:
         """Messages for one stream (or REQUEST_MESSAGE); [] when there is nothing to send."""
         enc, est = self._enc, snap.est
         t_ms, t_us = int(snap.now_s * 1000), int(snap.now_s * 1e6)
-        if name in ("ODOMETRY", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT",
-                    "HIGHRES_IMU") and not snap.est_valid:
+        if name in ("ODOMETRY", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT") and not snap.est_valid:
+            return []
+        if name in ("ATTITUDE_QUATERNION", "HIGHRES_IMU") and not (snap.est_valid if snap.att_valid is None
+                                                                    else snap.att_valid):
             return []
         if name == "LOCAL_POSITION_NED":
             p, v = enu_to_ned_vec(est.pos_enu_m), enu_to_ned_vec(est.vel_enu_m_s)

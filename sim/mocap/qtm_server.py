@@ -147,6 +147,9 @@ class QtmRtServer:
         self._next_capture_s = 0.0
         self._latest: MocapFrame | None = None
         self._frozen: MocapFrame | None = None
+        # (capture time, the reported pose in ENU) of recent frames: lets the sim match a vision
+        # sample that comes back over MAVLink to its capture (end-to-end latency)
+        self.captures: collections.deque[tuple[float, np.ndarray]] = collections.deque(maxlen=200)
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -207,6 +210,8 @@ class QtmRtServer:
             q_lab = quat_multiply(q_lab, np.array([1.0, *half]))
             q_lab /= np.linalg.norm(q_lab)
             frame = MocapFrame(self._frame_number, t_us, (pos_lab + c.pos_noise_m * n[0:3]) * 1000.0, q_lab)
+            reported = np.asarray(frame.pos_lab_mm, dtype=np.float32).astype(float) / 1000.0
+            self.captures.append((now_s, self.alignment.lab_to_enu(reported, q_lab)[0]))
         if not frozen:
             self._frozen = frame if frame.pos_lab_mm is not None else self._frozen
         self._pending.append((now_s + self.cfg.latency_s, frame))

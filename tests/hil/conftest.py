@@ -139,7 +139,9 @@ def sim_vehicle(processes, tmp_path):
     count = 0
 
     def start(config: dict | None = None, extra_args: tuple[str, ...] = (), ready_timeout_s: float = 15.0,
-              env: dict | None = None):
+              env: dict | None = None, estimate: str = "truth"):
+        """``estimate``: "truth" for a sim driven by a test script alone (today's behaviour),
+        "ev" when an onboard service forwards mocap (the sim's own default)."""
         nonlocal count
         count += 1
         cfg = {"schema_version": 1, **(config or {})}
@@ -150,7 +152,7 @@ def sim_vehicle(processes, tmp_path):
         onboard_port, gcs_port = free_udp_port(), free_udp_port()
         argv = [sys.executable, "-m", "sim.cli", "vehicle", "--config", str(cfg_path), "--status-file",
                 str(status_path), "--onboard-port", str(onboard_port), "--gcs-port", str(gcs_port),
-                "--truth-log", str(truth_path), *extra_args]
+                "--truth-log", str(truth_path), "--estimate", estimate, *extra_args]
         if "servo_board" not in cfg.get("sim", {}) and "--servo-board" not in extra_args:
             argv += ["--servo-board", "none"]  # MAVLink-only tests need no board (the default is auto)
         if "mixer" not in cfg.get("autopilot", {}) and "--mixer" not in extra_args:

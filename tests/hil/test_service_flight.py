@@ -39,7 +39,7 @@ def fly(sim_vehicle, processes, tmp_path, *, mission: str | None = None, offboar
     """Start the sim and the onboard service; fly ``mission`` (default: the built-in sequence).
     ``sim_tables``: more tables of the sim config (e.g. autopilot profile, params); ``mavlink``:
     more keys of the service's [mavlink]."""
-    sim = sim_vehicle({"sim": {"servo_board": board, **(extra_sim or {})}, **(sim_tables or {})})
+    sim = sim_vehicle({"sim": {"servo_board": board, **(extra_sim or {})}, **(sim_tables or {})}, estimate="ev")
     st = sim.wait_status(lambda s: s.get("servo_pty"), 20.0, "the servo board pty")
     assert st["servo_board"] == board, st["servo_board"]   # the board that runs, as the sim names it
     cfg = {
@@ -48,6 +48,8 @@ def fly(sim_vehicle, processes, tmp_path, *, mission: str | None = None, offboar
                     "px4_mixer": "passthrough", **(mavlink or {})},
         "servo": {"url": st["servo_pty"]},
         "log": {"dir": str(tmp_path / "logs")},
+        # the state comes only through mocap → ODOMETRY → the sim autopilot's EV fusion
+        "mocap": {"enabled": True, "port": st["mocap"]["port"], "body": st["mocap"]["body"]},
     }
     cfg_path = tmp_path / "onboard.toml"
     cfg_path.write_text(to_toml(cfg))
@@ -70,6 +72,14 @@ def test_that_the_onboard_service_flies_the_builtin_sequence_in_hil(sim_vehicle,
     final = sim.status()
     assert final["servo_board"] == "simavr" and not final["crashed"]
     assert final["on_ground"] and not final["armed"]
+    # the autopilot's estimate came only from the forwarded mocap (its own IMU + vision fusion)
+    est, mocap = final["estimate"], status["mocap"]
+    print(f"\nmocap → autopilot: latency {est['vision_latency_ms']} ms; estimate error vs truth in flight: "
+          f"pos {est['pos_err_m']} m, att {est['att_err_deg']} deg, vel {est['vel_err_m_s']} m/s; "
+          f"forwarded {mocap['forwarded']}, dropouts {mocap['dropouts']}, timesync {mocap['timesync']}")
+    assert est["source"] == "ev" and est["vision_samples"] > 1000 and est["resets"] == 0
+    assert est["pos_err_m"]["rms"] < 0.03 and est["att_err_deg"]["rms"] < 2.0, est
+    assert mocap["forwarded"] > 1000 and mocap["jumps"] == 0 and mocap["timesync"]["synced"]
     log = read_flight_log(log_path)
     for channel in CHANNELS:
         assert len(log[channel]) > 0, channel

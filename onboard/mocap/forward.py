@@ -1,0 +1,97 @@
+"""Mocap → autopilot: every good frame becomes a MAVLink ODOMETRY (external vision), at the
+mocap rate, stamped in the autopilot's clock (TIMESYNC, :mod:`onboard.mavlink.timesync`).
+
+Fields as PX4's EKF2 (EKF2_EV_CTRL) and ArduPilot's EKF3 (VISO_TYPE = 1, EK3_SRC1_* = 6) read them:
+frame_id MAV_FRAME_LOCAL_FRD (PX4 fuses it as vehicle_visual_odometry; MAV_FRAME_MOCAP_NED would
+go to vehicle_mocap_odometry, which EKF2 ignores; ArduPilot accepts only LOCAL_FRD), child_frame_id
+MAV_FRAME_BODY_FRD, position NED, attitude FRD → NED, velocity and rates NaN (unknown: the
+estimator uses its IMU), ``pose_covariance`` diagonal from ``pos_std_m``/``att_std_rad``,
+``reset_counter`` increased after a jump (the estimator re-initialises instead of fusing a step),
+``quality`` 100 (0 would be "unknown", -1 "failed"), estimator type MOCAP.
+
+Frames the monitor drops (untracked, frozen, stale) are not sent: the autopilot sees the gap and
+its own estimate degrades, as it would with a real outage. No stamp is sent before TIMESYNC has
+an offset (a wrong clock would make EKF2 fuse the sample at the wrong time).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections.abc import Callable
+
+from onboard.errors import LinkError
+from onboard.frames import odometry_ned_frd_from_enu
+from onboard.mocap.config import MocapSection
+from onboard.mocap.monitor import MocapMonitor, Verdict
+from onboard.mocap.source import MocapSample, MocapSource, open_source
+
+log = logging.getLogger(__name__)
+
+_DIAG = (0, 6, 11, 15, 18, 20)   # the diagonal of a 6x6 upper triangle stored row by row
+
+
+def pose_covariance(pos_std_m: float, att_std_rad: float) -> list[float]:
+    cov = [0.0] * 21
+    for i, idx in enumerate(_DIAG):
+        cov[idx] = (pos_std_m if i < 3 else att_std_rad) ** 2
+    return cov
+
+
+class MocapForwarder:
+    """Owns the mocap source and its monitor; sends ODOMETRY on ``link`` (a MavlinkLink)."""
+
+    def __init__(self, cfg: MocapSection, link, source: MocapSource | None = None,
+                 on_good: Callable[[MocapSample], None] | None = None):
+        self.cfg = cfg
+        self.link = link
+        self.source = source if source is not None else open_source(cfg)
+        self.monitor = MocapMonitor(cfg)
+        self.on_good = on_good            # e.g. the onboard fusion (state_source = "onboard")
+        self.latest: MocapSample | None = None
+        self._cov = pose_covariance(cfg.pos_std_m, cfg.att_std_rad)
+        self._lock = threading.Lock()
+        self.forwarded = 0
+        self.not_synced = 0
+        self.send_errors = 0
+
+    def start(self) -> None:
+        self.source.start(self._on_sample)
+
+    def _on_sample(self, s: MocapSample) -> None:
+        with self._lock:
+            verdict = self.monitor.check(s)
+            reset = self.monitor.counters.reset_counter
+        if verdict is Verdict.DROP:
+            return
+        self.latest = s
+        if self.on_good is not None:
+            self.on_good(s)
+        if not self.cfg.forward:
+            return
+        t_ap = self.link.timesync.autopilot_time_s(s.t_rx_s)
+        if t_ap is None:
+            self.not_synced += 1
+            return
+        pos, q, vel, rate = odometry_ned_frd_from_enu(s.pos_enu_m, s.quat_wxyz)
+        try:
+            self.link.send_odometry(t_ap, pos, q, vel, rate, self._cov, reset, 100)
+        except LinkError as exc:
+            self.send_errors += 1
+            log.debug("ODOMETRY not sent: %s", exc)
+            return
+        self.forwarded += 1
+
+    def healthy(self) -> bool:
+        from onboard.mocap.monitor import MocapHealth
+
+        return self.monitor.health() is MocapHealth.OK
+
+    def stats(self) -> dict:
+        out = {**self.source.stats(), **self.monitor.stats(), "forwarded": self.forwarded,
+               "not_synced": self.not_synced, "send_errors": self.send_errors,
+               "timesync": self.link.timesync.stats(), "state_source": self.cfg.state_source}
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
+
+    def close(self) -> None:
+        self.source.close()
