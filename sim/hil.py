@@ -171,6 +171,10 @@ class HilRig:
             stale.unlink(missing_ok=True)
         onboard_port = free_port()
         sim_cfg = {"schema_version": 1, **c.sim}
+        if c.estimate == "ev":   # the autopilot's estimator configured for vision, as docs/mocap.md says
+            from sim.mocap.ev_params import vision_params
+
+            sim_cfg["params"] = {**vision_params(c.autopilot), **sim_cfg.get("params", {})}
         sim_cfg.setdefault("sim", {})
         sim_cfg["sim"] = {"servo_board": c.servo_board, **sim_cfg["sim"]}
         sim_cfg_path = self.workdir / f"sim_{c.vehicle_id}.toml"

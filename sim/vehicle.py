@@ -112,6 +112,7 @@ class SimVehicle:
         self.faults = FaultSchedule(c.faults, c.sim.seed)
         self.estimator = EstimateSource(c.estimate, c.sim.seed)
         self.ev = self.mocap = None
+        self.vision_off_reason = ""    # why the autopilot's parameters keep vision out of its estimator
         if c.estimate.source == "ev":   # the autopilot fuses vision + its IMU; it never reads the truth pose
             from sim.mocap.ev_fusion import EvFusion
 
@@ -160,6 +161,14 @@ class SimVehicle:
     def _on_vision(self, sample) -> bool:
         import dataclasses
 
+        from sim.mocap.ev_params import vision_fusion
+
+        on, why, delay_s = vision_fusion(self.autopilot.params)
+        if not on:                     # the firmware's estimator is not configured for vision
+            self.vision_off_reason = why
+            return False
+        self.vision_off_reason = ""
+        self.ev.delay_s = delay_s or 0.0
         age_s = self.autopilot_clock_s() - sample.t_meas_s
         sample = dataclasses.replace(sample, t_rx_s=self._now_s, t_meas_s=self._now_s - age_s)
         fused = self.ev.on_vision(sample)
@@ -369,12 +378,14 @@ class SimVehicle:
 
     def _estimate_status(self) -> dict:
         now = self.steps * self.dt_s
-        out = {"source": self.cfg.estimate.source, "vision_ignored": self.server.vision_ignored}
+        out = {"source": self.cfg.estimate.source, "vision_ignored": self.server.vision_ignored,
+               "vision_off_reason": self.vision_off_reason}
         if self.ev is not None:
             ev = self.ev
             out.update({"local_position_valid": ev.local_position_valid(now), "aiding": ev.aiding(now),
                         "vision_samples": ev.samples, "vision_rejected": ev.samples_rejected, "resets": ev.resets,
-                        "ev_delay_s": self.cfg.estimate.ev.ev_delay_s,
+                        "ev_delay_s": self.ev.delay_s if self.cfg.estimate.ev.ev_delay_s is None
+                        else self.cfg.estimate.ev.ev_delay_s,
                         "last_vision_age_s": round(now - ev.last_ev_s, 4) if ev.initialised else None,
                         **self.metrics.summary()})
         return out

@@ -181,7 +181,8 @@ class AutopilotCfg(_S):
 class EvCfg(_S):
     """``[estimate.ev]``: the autopilot's IMU + external-vision fusion (sim/mocap/ev_fusion.py)."""
 
-    ev_delay_s: Annotated[float, msgspec.Meta(ge=0, le=0.3)] = 0.0   # PX4 EKF2_EV_DELAY (default 0 ms)
+    # The vision delay; None: the profile's parameter (EKF2_EV_DELAY, ArduPilot VISO_DELAY_MS), as the firmware
+    ev_delay_s: Annotated[float, msgspec.Meta(ge=0, le=0.3)] | None = None
     imu_rate_hz: Annotated[float, msgspec.Meta(ge=50, le=5000)] = 250.0   # filter prediction rate (≤ physics)
     ev_timeout_s: Pos = 0.2            # no vision sample this long: not aiding (dead reckoning)
     no_aid_timeout_s: Pos = 5.0        # dead reckoning this long: local position invalid (EKF2_NOAID_TOUT)

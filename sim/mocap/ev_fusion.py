@@ -115,6 +115,7 @@ class EvFusion:
         self._hist = _History()
         self._last_ev_update_s: float | None = None
         self.latest: Estimate | None = None
+        self.delay_s = 0.0            # from the autopilot's parameter when cfg.ev_delay_s is None
         self.samples = 0
         self.samples_rejected = 0
         self.resets = 0
@@ -180,7 +181,7 @@ class EvFusion:
     def on_vision(self, s: VisionSample) -> bool:
         """Fuse one vision sample; False if it was refused (from the future, too old, NaN)."""
         c = self.cfg
-        t_meas = s.t_meas_s - c.ev_delay_s
+        t_meas = s.t_meas_s - (self.delay_s if c.ev_delay_s is None else c.ev_delay_s)
         if not (np.all(np.isfinite(s.pos_enu_m)) and s.t_rx_s - _HISTORY_S <= t_meas <= s.t_rx_s + 0.05):
             self.samples_rejected += 1
             return False

@@ -136,7 +136,11 @@ def test_that_forwarded_mocap_gives_the_sim_autopilot_its_position_and_mocap_ned
     from onboard.mocap.forward import MocapForwarder
 
     start = [1.0, -0.5, 0.0]
-    sim = sim_vehicle({"sim": {"initial_pos_enu_m": start, "initial_yaw_enu_rad": 0.5}}, estimate="ev")
+    from sim.mocap.ev_params import vision_params
+
+    sim = sim_vehicle({"sim": {"initial_pos_enu_m": start, "initial_yaw_enu_rad": 0.5}}, estimate="ev",
+                      extra_args=("--autopilot", "px4-1.15"))
+    assert sim.status()["estimate"]["source"] == "ev" and vision_params("px4-1.15")["EKF2_EV_CTRL"] & 1
     port = sim.wait_status(lambda s: s.get("mocap"), 10.0, "the mocap server")["mocap"]["port"]
     with MavlinkLink(MavlinkLinkConfig(url=sim.onboard_url)) as link:
         link.wait_connected(10.0)
@@ -166,3 +170,25 @@ def test_that_forwarded_mocap_gives_the_sim_autopilot_its_position_and_mocap_ned
     assert stats["timesync"]["synced"] and stats["not_synced"] < 50 and stats["health"] == "ok"
     assert st["estimate"]["aiding"] and st["estimate"]["resets"] == 0
     assert st["estimate"]["vision_latency_ms"]["median"] < 50
+
+
+def test_that_px4_1_13_with_its_default_aid_mask_does_not_fuse_the_vision(sim_vehicle):
+    from onboard.mavlink.config import MavlinkLinkConfig
+    from onboard.mavlink.link import MavlinkLink
+    from onboard.mocap.config import MocapSection
+    from onboard.mocap.forward import MocapForwarder
+
+    sim = sim_vehicle(estimate="ev", extra_args=("--autopilot", "px4-1.13"))   # EKF2_AID_MASK = 1 (GPS)
+    port = sim.wait_status(lambda s: s.get("mocap"), 10.0, "the mocap server")["mocap"]["port"]
+    with MavlinkLink(MavlinkLinkConfig(url=sim.onboard_url)) as link:
+        link.wait_connected(10.0)
+        fwd = MocapForwarder(MocapSection(enabled=True, port=port), link)
+        fwd.start()
+        try:
+            wait_until(lambda: fwd.forwarded > 50, 10.0, "50 forwarded frames")
+            st = sim.wait_status(lambda s: s["estimate"]["vision_off_reason"], 5.0, "the reason")
+            assert link.state_estimate() is None
+        finally:
+            fwd.close()
+    assert "EKF2_AID_MASK bit 3" in st["estimate"]["vision_off_reason"]
+    assert not st["estimate"]["local_position_valid"] and st["estimate"]["vision_samples"] == 0

@@ -39,7 +39,12 @@ def fly(sim_vehicle, processes, tmp_path, *, mission: str | None = None, offboar
     """Start the sim and the onboard service; fly ``mission`` (default: the built-in sequence).
     ``sim_tables``: more tables of the sim config (e.g. autopilot profile, params); ``mavlink``:
     more keys of the service's [mavlink]."""
-    sim = sim_vehicle({"sim": {"servo_board": board, **(extra_sim or {})}, **(sim_tables or {})}, estimate="ev")
+    from sim.mocap.ev_params import vision_params
+
+    tables = dict(sim_tables or {})   # the estimator configured for vision (docs/mocap.md), unless the test says
+    tables["params"] = {**vision_params(tables.get("autopilot", {}).get("profile", "px4-1.13")),
+                        **tables.get("params", {})}
+    sim = sim_vehicle({"sim": {"servo_board": board, **(extra_sim or {})}, **tables}, estimate="ev")
     st = sim.wait_status(lambda s: s.get("servo_pty"), 20.0, "the servo board pty")
     assert st["servo_board"] == board, st["servo_board"]   # the board that runs, as the sim names it
     cfg = {
