@@ -161,14 +161,14 @@ class SimVehicle:
     def _on_vision(self, sample) -> bool:
         import dataclasses
 
-        from sim.mocap.ev_params import vision_fusion
+        from sim.mocap.ev_params import vision_off_reason
 
-        on, why, delay_s = vision_fusion(self.autopilot.params)
-        if not on:                     # the firmware's estimator is not configured for vision
-            self.vision_off_reason = why
+        fw = self.autopilot.fw
+        self.vision_off_reason = vision_off_reason(fw)
+        if self.vision_off_reason:     # the firmware's estimator is not configured for vision
             return False
-        self.vision_off_reason = ""
-        self.ev.delay_s = delay_s or 0.0
+        self.ev.delay_s = fw.ev_delay_s()
+        self.ev.fuse_height = fw.vision_aiding()["pos_z"]
         age_s = self.autopilot_clock_s() - sample.t_meas_s
         sample = dataclasses.replace(sample, t_rx_s=self._now_s, t_meas_s=self._now_s - age_s)
         fused = self.ev.on_vision(sample)

@@ -116,6 +116,7 @@ class EvFusion:
         self._last_ev_update_s: float | None = None
         self.latest: Estimate | None = None
         self.delay_s = 0.0            # from the autopilot's parameter when cfg.ev_delay_s is None
+        self.fuse_height = True       # vision is the height reference (else the barometer)
         self.samples = 0
         self.samples_rejected = 0
         self.resets = 0
@@ -153,12 +154,14 @@ class EvFusion:
             a, self.vel = np.zeros(3), np.zeros(3)   # landed: zero-velocity update (land detector)
         self.pos = self.pos + self.vel * dt_s + 0.5 * a * dt_s * dt_s
         self.vel = self.vel + a * dt_s
-        if self.initialised and aiding:
+        if self.initialised and aiding and self.fuse_height:
             # learn the barometer's offset to the vision height while vision is fused
             self._baro_offset = baro - self.pos[2] if self._baro_offset is None else \
                 self._baro_offset + 0.002 * (baro - self.pos[2] - self._baro_offset)
-        elif self.initialised and self._baro_offset is not None:
-            # no vision: the barometer holds the height (EKF2 falls back to baro height)
+        elif self.initialised:
+            # no vision (or not as the height reference): the barometer holds the height
+            if self._baro_offset is None:
+                self._baro_offset = baro - self.pos[2]
             err = baro - self._baro_offset - self.pos[2]
             g = self.cfg.baro_gain_1_s
             self.pos[2] += 2.0 * g * dt_s * err
@@ -207,6 +210,8 @@ class EvFusion:
         self._last_ev_update_s = s.t_rx_s
         self.last_ev_s = s.t_rx_s
         e_p = s.pos_enu_m - (self._hist.pos[h] if h is not None else self.pos)
+        if not self.fuse_height:
+            e_p[2] = 0.0
         wn, zeta = c.pos_bandwidth_rad_s, 0.9
         k_p, k_v = min(1.0, 2 * zeta * wn * dt), wn * wn * dt
         self.pos = self.pos + k_p * e_p

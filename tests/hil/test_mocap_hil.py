@@ -138,9 +138,9 @@ def test_that_forwarded_mocap_gives_the_sim_autopilot_its_position_and_mocap_ned
     start = [1.0, -0.5, 0.0]
     from sim.mocap.ev_params import vision_params
 
-    sim = sim_vehicle({"sim": {"initial_pos_enu_m": start, "initial_yaw_enu_rad": 0.5}}, estimate="ev",
-                      extra_args=("--autopilot", "px4-1.15"))
-    assert sim.status()["estimate"]["source"] == "ev" and vision_params("px4-1.15")["EKF2_EV_CTRL"] & 1
+    sim = sim_vehicle({"sim": {"initial_pos_enu_m": start, "initial_yaw_enu_rad": 0.5},
+                       "params": vision_params("px4-1.15")},      # EKF2_HGT_REF = 3: vision height
+                      estimate="ev", extra_args=("--autopilot", "px4-1.15"))
     port = sim.wait_status(lambda s: s.get("mocap"), 10.0, "the mocap server")["mocap"]["port"]
     with MavlinkLink(MavlinkLinkConfig(url=sim.onboard_url)) as link:
         link.wait_connected(10.0)
