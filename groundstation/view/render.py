@@ -82,14 +82,27 @@ class SceneAt:
                     return _rot(tr["rotation"]), _v(tr["translation"])
         return None
 
+    def entities(self, topic: str, t_ns: int) -> list[dict]:
+        """The entities of a SceneUpdate topic at ``t_ns`` as Foxglove keeps them: each message's
+        deletions, then its entities replacing those of the same id."""
+        tp = self.flog[topic]
+        kept: dict[str, dict] = {}
+        for lt, msg in zip(tp.log_time_ns, tp.messages):
+            if lt > t_ns:
+                break
+            for d in msg.get("deletions", []):
+                if d["type"] == 1:
+                    kept.clear()
+                else:
+                    kept.pop(d["id"], None)
+            for ent in msg["entities"]:
+                kept[ent["id"]] = ent
+        return list(kept.values())
+
     def shapes(self, t_ns: int) -> list:
         out = []
         for topic in ("/world", "/path", "/scene"):
-            tp = self.flog[topic]
-            i = bisect.bisect_right(tp.log_time_ns, t_ns) - 1
-            if i < 0:
-                continue
-            for ent in tp.messages[i]["entities"]:
+            for ent in self.entities(topic, t_ns):
                 pose = self.frame_pose(ent["frame_id"], t_ns)
                 if pose is not None:
                     out += entity_shapes(ent, pose)
