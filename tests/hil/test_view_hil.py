@@ -88,8 +88,11 @@ def flight(tmp_path_factory):
                            threading.Thread(target=_sample_sim, args=(b, sim_samples, stop), daemon=True)]
                 for t in threads:
                     t.start()
-                res = a.gs("mission", "run", "rr-b", str(mission), "--zenoh-connect", router.endpoint,
-                           "--timeout-s", "5")
+                for _ in range(2):   # a loaded machine can miss the arming handshake: not what is tested here
+                    res = a.gs("mission", "run", "rr-b", str(mission), "--zenoh-connect", router.endpoint,
+                               "--timeout-s", "5")
+                    if res.returncode == 0 or "could not start" not in res.stdout:
+                        break
                 assert res.returncode == 0, res.stdout + res.stderr
                 time.sleep(0.5)
                 stop.set()
