@@ -5,7 +5,11 @@ the PX4-like autopilot on MAVLink/UDP (onboard 14540, ground station 14550 by de
 simulated servo board on a pty, an optional world (sim/world.py: gaps are solid, objects can be
 captured and released), timed faults. A JSON status file (--status-file) carries the bound
 ports, the pty path and the live state, so tests and the onboard service can find them.
-A collision marks the run failed (status ``failed``, exit code 1). Stops cleanly on SIGINT/SIGTERM.
+The start is ``[sim] initial_pos_enu_m``, else the world's ``[start]``, else the origin; a start
+inside an obstacle is refused (ConfigError). A collision (wall, frame, a hard, tilted or prop-first
+floor contact) marks the run failed (status ``failed``, exit code 1) and, with
+``[world] crash_on_collision`` (default), is a crash: motors stopped, STATUSTEXT, heartbeat
+MAV_STATE_EMERGENCY, ``crashed`` and ``crash_reason`` in the status file. Stops cleanly on SIGINT/SIGTERM.
 """
 from __future__ import annotations
 
@@ -74,6 +78,7 @@ class SimVehicle:
         self.nonfinite_commands = 0
         self.world: World | None = None
         self.failures: list[str] = []
+        self.crash_reason: str | None = None
         self._object_states: list[str] = []
         self._stop = threading.Event()
 
@@ -100,14 +105,22 @@ class SimVehicle:
         if self.board is not None:
             self.board.start()
             size_source = self.board.size_m
-        self.plant = Plant(self.model, PlantConfig(dt_s=self.dt_s), size_source=size_source,
-                           initial_size_m=c.sim.initial_size_m, initial_pos_enu_m=c.sim.initial_pos_enu_m)
-        x = self.plant.x.copy()
-        x[6:10] = quat_from_yaw(c.sim.initial_yaw_enu_rad)
-        self.plant.x = x
         if c.world.file:
             self.world = World(load_world(c.world.file), self.model)
+            pos, yaw = self.world.start_pose(c.sim.initial_pos_enu_m, c.sim.initial_yaw_enu_rad)
+            self.world.check_start(pos, yaw, c.sim.initial_size_m)   # ConfigError: inside an obstacle
+        else:
+            pos = np.asarray(c.sim.initial_pos_enu_m or (0.0, 0.0, 0.0), dtype=float)
+            yaw = c.sim.initial_yaw_enu_rad or 0.0
+        self.start_enu_m, self.start_yaw_rad = pos, yaw
+        self.plant = Plant(self.model, PlantConfig(dt_s=self.dt_s), size_source=size_source,
+                           initial_size_m=c.sim.initial_size_m, initial_pos_enu_m=pos)
+        x = self.plant.x.copy()
+        x[6:10] = quat_from_yaw(yaw)
+        self.plant.x = x
+        if self.world is not None:
             self.world.attach(self.plant, self.board.set_obstruction_min_size_m if self.board is not None else None)
+            self.start_enu_m = self.plant.x[0:3].copy()   # standing on its feet
             self._object_states = [o.state for o in self.world.objects]
         self.faults = FaultSchedule(c.faults, c.sim.seed)
         self.estimator = EstimateSource(c.estimate, c.sim.seed)
@@ -127,7 +140,7 @@ class SimVehicle:
                 raise ConfigError(f"mocap.port: cannot bind {c.mocap.bind_host}:{c.mocap.port}: {exc.strerror}") from None
         self.metrics = EstimateMetrics()
         self.battery = Battery(c.battery, PowerModel(c.battery.power, self.model.size_min_m, self.model.size_max_m))
-        self.autopilot = Autopilot(c, self.model, c.sim.initial_pos_enu_m, c.sim.initial_yaw_enu_rad)
+        self.autopilot = Autopilot(c, self.model, self.start_enu_m, self.start_yaw_rad)
         m = c.mavlink
         key = c.signing.key()
         for link_id, (name, port, target) in enumerate((("onboard", m.onboard_bind_port, m.onboard_target),
@@ -288,12 +301,13 @@ class SimVehicle:
         seen = len(w.collisions)
         w.step(self.plant)
         for c in w.collisions[seen:]:
-            text = f"collision: {c.what}"
+            text = f"collision: {c.text}"
             self.failures.append(f"{text} at t={c.t_s:.2f} s, pos {[round(v, 3) for v in c.pos_enu_m]}, "
                                  f"size {c.size_m:.3f} m")
             log.warning("world: %s", self.failures[-1])
             self.autopilot.report(2, text)
-            if self.cfg.world.crash_on_collision:
+            if self.cfg.world.crash_on_collision and self.crash_reason is None:
+                self.crash_reason = self.failures[-1]
                 self.autopilot.terminate(f"{text}: motors stopped")
         for i, o in enumerate(w.objects):
             if o.state != self._object_states[i]:
@@ -313,7 +327,8 @@ class SimVehicle:
             "name": w.config.name,
             "collisions": len(w.collisions),
             "collision_log": [{"t_s": round(c.t_s, 3), "what": c.what, "pos_enu_m": [round(v, 3) for v in c.pos_enu_m],
-                               "size_m": round(c.size_m, 4)} for c in w.collisions[-10:]],
+                               "size_m": round(c.size_m, 4), "part": c.part, "detail": c.detail}
+                         for c in w.collisions[-10:]],
             "min_clearance_m": {r.name: num(r.min_clearance_m) for r in w.gap_records.values()},
             "objects": {o.name: {"state": o.state, "captured": o.state == "held",
                                  "pos_enu_m": o.pos_enu_m.round(4).tolist(),
@@ -342,6 +357,8 @@ class SimVehicle:
             "mode": ap.mode.name,
             "landed_state": ap.landed_state.name,
             "crashed": ap.crashed,
+            "crash_reason": self.crash_reason or ("crash detected" if ap.crashed else None),
+            "start_enu_m": [round(float(v), 4) for v in self.start_enu_m],
             "kill_count": ap.kill_count,
             "on_ground": bool(truth.on_ground),
             "pos_enu_m": truth.pos_enu_m.round(4).tolist(),

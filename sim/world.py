@@ -4,7 +4,15 @@ Independent of time pacing: call :meth:`World.step` after every plant step (in-p
 loop or the real-time sim vehicle alike).
 
 - **Vehicle solid:** the ring's four rim strips (outer square of side L, inner opening
-  L − 2 rim_width, thickness ``vehicle.thickness_m``) at the vehicle's pose.
+  L − 2 rim_width, thickness ``vehicle.thickness_m``) and the four prop discs (GEMFAN 4023,
+  r = 50.8 mm, under the motors; from the vehicle model) at the vehicle's pose. Touching a wall or
+  frame with either is a collision (the part is named).
+- **Floor:** the vehicle stands on feet ``vehicle.gear_height_m`` below its origin (the plant's
+  ground is ``floor_z_m + gear_height_m``). A floor contact is a collision when it is faster than
+  ``touchdown_speed_max_m_s`` (0.5 m/s), tilted more than ``touchdown_tilt_max_deg`` (30°), or
+  made by a prop or the frame instead of the feet.
+- **Start:** ``[start] pos_enu_m`` (and ``yaw_enu_rad``) is where the vehicle stands; the sim
+  uses it unless told otherwise. :meth:`World.check_start` refuses a pose inside an obstacle.
 - **Gaps:** a wall (or a plate lying flat) with a rectangular opening = four panels (boxes).
   Touching a panel is a collision; the smallest clearance to each gap's panels is tracked.
   Clearance = smallest distance between the rim and the panels, from points sampled along the
@@ -43,6 +51,7 @@ WORLDS_DIR = Path(__file__).with_name("worlds")
 SCHEMA_VERSION = 1
 _EDGE_SAMPLES = 41
 _TRACK_CLEARANCE_M = 0.25  # clearances above this are not tracked exactly (reported as inf)
+_TRACK_RESOLUTION_M = 0.0005  # a new minimum smaller than this below the last is not re-evaluated
 
 
 # ============================================================================ config
@@ -58,6 +67,21 @@ def _positive(where: str, *values: float) -> None:
 class VehicleGeometry(_Cfg):
     thickness_m: float = 0.08        # vertical extent of the rim (motors and mounted parts)
     z_centre_m: float = 0.0          # body z of its middle
+    # Assumed (the paper does not describe the landing gear): four feet under the modules' outer
+    # corners, 13 mm below the prop discs (body z -0.047 m), so a level vehicle stands on its feet.
+    gear_height_m: float = 0.06
+    prop_thickness_m: float = 0.01   # blade height of a GEMFAN 4023 (assumed)
+
+    def __post_init__(self):
+        _positive("vehicle: thickness_m, gear_height_m, prop_thickness_m",
+                  self.thickness_m, self.gear_height_m, self.prop_thickness_m)
+
+
+class StartConfig(_Cfg):
+    """Where the vehicle stands at the start (its origin; z below the feet is raised onto them)."""
+
+    pos_enu_m: tuple[float, float, float]
+    yaw_enu_rad: float = 0.0
 
 
 class GapConfig(_Cfg):
@@ -113,6 +137,9 @@ class WorldConfig(_Cfg):
     name: str
     description: str = ""
     floor_z_m: float = 0.0
+    touchdown_speed_max_m_s: float = 0.5    # a faster floor contact is a crash
+    touchdown_tilt_max_deg: float = 30.0    # a more tilted floor contact is a crash
+    start: StartConfig | None = None
     vehicle: VehicleGeometry = VehicleGeometry()
     gaps: list[GapConfig] = []
     objects: list[ObjectConfig] = []
@@ -218,6 +245,113 @@ def rim_boxes(pos_enu_m, rot: np.ndarray, size_m: float, rim_width_m: float,
             ((0, c, zc), (h - w, w / 2, t)), ((0, -c, zc), (h - w, w / 2, t))]
     p = np.asarray(pos_enu_m, dtype=float)
     return [Obb(p + rot @ np.array(cb, float), rot, np.array(hb, float)) for cb, hb in body]
+
+
+@dataclass(frozen=True)
+class PropDisc:
+    """A prop's swept disc: centre and unit axis in the world, radius, half of the blade height."""
+
+    centre: np.ndarray
+    axis: np.ndarray
+    radius_m: float
+    half_thickness_m: float
+
+
+_CIRCLE = np.linspace(0.0, 2 * math.pi, 48, endpoint=False)
+_CIRCLE_CS = np.column_stack([np.cos(_CIRCLE), np.sin(_CIRCLE), np.zeros_like(_CIRCLE)])
+
+
+def prop_discs(pos_enu_m, rot: np.ndarray, model: VehicleModel, size_m: float,
+               geometry: VehicleGeometry) -> list[PropDisc]:
+    """The four prop discs (motors 1-4) in the world, from the vehicle model's motor positions."""
+    m = model.config.motor
+    p = np.asarray(pos_enu_m, dtype=float)
+    hubs = model.motor_positions_m(size_m)
+    axis = rot[:, 2].copy()
+    return [PropDisc(p + rot @ np.array([h[0], h[1], m.prop_z_m]), axis, m.prop_radius_m,
+                     geometry.prop_thickness_m / 2) for h in hubs]
+
+
+def disc_rim_points(d: PropDisc, rot: np.ndarray) -> np.ndarray:
+    """Points (48, 3) on the disc's edge (``rot``: the vehicle's rotation, the disc's plane axes)."""
+    return d.centre + d.radius_m * _CIRCLE_CS @ rot.T
+
+
+def disc_distance(points: np.ndarray, d: PropDisc) -> np.ndarray:
+    """Distance (≤ 0: inside the blade's volume) of world points (M, 3) to a prop disc."""
+    rel = points - d.centre
+    axial = rel @ d.axis
+    radial = np.linalg.norm(rel - axial[:, None] * d.axis, axis=1)
+    out = np.hypot(np.maximum(radial - d.radius_m, 0.0), np.maximum(np.abs(axial) - d.half_thickness_m, 0.0))
+    inside = (radial <= d.radius_m) & (np.abs(axial) <= d.half_thickness_m)
+    return np.where(inside, -np.minimum(d.radius_m - radial, d.half_thickness_m - np.abs(axial)), out)
+
+
+def _box_sd(points: np.ndarray, boxes: list[Obb]) -> np.ndarray:
+    """Signed distances (B, M) of points (M, 3) to each of B boxes, in one numpy pass."""
+    c = np.stack([b.centre for b in boxes])
+    r = np.stack([b.rot for b in boxes])
+    h = np.stack([b.half for b in boxes])
+    local = np.matmul(points[None] - c[:, None], r)
+    q = np.abs(local) - h[:, None]
+    out = np.maximum(q, 0.0)
+    return np.sqrt((out * out).sum(axis=2)) + np.minimum(q.max(axis=2), 0.0)
+
+
+def _disc_d(points: np.ndarray, discs: list[PropDisc]) -> np.ndarray:
+    """Distances (D, M) of points (M, 3) to each of D prop discs (≤ 0 inside the blade volume)."""
+    c = np.stack([d.centre for d in discs])
+    a = np.stack([d.axis for d in discs])
+    rad = np.array([d.radius_m for d in discs])[:, None]
+    ht = np.array([d.half_thickness_m for d in discs])[:, None]
+    rel = points[None] - c[:, None]
+    axial = np.einsum("dmi,di->dm", rel, a)
+    radial = np.linalg.norm(rel - axial[..., None] * a[:, None], axis=2)
+    out = np.hypot(np.maximum(radial - rad, 0.0), np.maximum(np.abs(axial) - ht, 0.0))
+    inside = (radial <= rad) & (np.abs(axial) <= ht)
+    return np.where(inside, -np.minimum(rad - radial, ht - np.abs(axial)), out)
+
+
+def _all_edge_points(boxes: list[Obb]) -> np.ndarray:
+    """Points along the 12 edges of every box, (B * 12 * n, 3), in one numpy pass."""
+    c = np.stack([b.centre for b in boxes])                      # (B, 3)
+    r = np.stack([b.rot for b in boxes])                         # (B, 3, 3)
+    h = np.stack([b.half for b in boxes])                        # (B, 3)
+    rt = np.transpose(r, (0, 2, 1))
+    base = c[:, None] + np.matmul(_EDGE_BASE[None] * h[:, None], rt)   # (B, 12, 3)
+    d = np.matmul(_EDGE_DIR[None] * h[:, None], rt)
+    return (base[:, :, None] + _U[None, None, :, None] * d[:, :, None]).reshape(-1, 3)
+
+
+def footprint_clearance(rim: list[Obb], props: list[PropDisc], rot: np.ndarray,
+                        solids: list[Obb]) -> tuple[float, str]:
+    """Smallest distance between the vehicle (rim and prop discs) and the solids, and the part
+    ("ring" or "prop N") it belongs to (0: touching or overlapping). Sampled along the edges of
+    the boxes and the discs' rims (sub-millimetre); near contact the rim is tested exactly (SAT)."""
+    if not solids:
+        return math.inf, "ring"
+    rim_pts = _all_edge_points(rim)
+    best = float(_box_sd(rim_pts, solids).min())
+    part = "ring"
+    centre = np.mean([r.centre for r in rim], axis=0)
+    radius = max(float(np.linalg.norm(r.half)) + float(np.linalg.norm(r.centre - centre)) for r in rim)
+    near = [edge_points(s, centre, radius + 0.2) for s in solids]
+    near = np.concatenate(near) if any(len(e) for e in near) else np.zeros((0, 3))
+    if len(near):
+        best = min(best, float(_box_sd(near, rim).min()))
+    if props:
+        pts = np.stack([disc_rim_points(d, rot) for d in props])            # (4, 48, 3)
+        sd = _box_sd(pts.reshape(-1, 3), solids).min(axis=0).reshape(len(props), -1).min(axis=1)
+        sd = sd - np.array([d.half_thickness_m for d in props])
+        if len(near):
+            sd = np.minimum(sd, _disc_d(near, props).min(axis=1))
+        k = int(np.argmin(sd))
+        if sd[k] < best:
+            best, part = float(sd[k]), f"prop {k + 1}"
+    # Samples are at most ~5 mm apart: close to contact, decide touching exactly for the rim.
+    if best < 0.006 and part == "ring" and any(obb_overlap(r, s) for r in rim for s in solids):
+        return 0.0, "ring"
+    return max(best, 0.0), part
 
 
 def clearance_m(rim: list[Obb], solids: list[Obb]) -> float:
@@ -340,14 +474,25 @@ class GapRecord:
     min_clearance_m: float = math.inf
     size_at_min_m: float = math.nan
     t_at_min_s: float = math.nan
+    last: tuple | None = None      # (exact clearance, pos, rot, size) of the last evaluation
 
 
 @dataclass(frozen=True)
 class Collision:
     t_s: float
-    what: str
+    what: str                      # "gap NAME", "object NAME" or "floor"
     pos_enu_m: tuple[float, float, float]
     size_m: float
+    part: str = "ring"             # ring | prop N | feet | frame
+    detail: str = ""               # why a floor contact is one (speed, tilt, part)
+
+    @property
+    def text(self) -> str:
+        return f"{self.what} ({self.detail or self.part})"
+
+
+def _tilt_rad(rot: np.ndarray) -> float:
+    return math.acos(max(-1.0, min(1.0, float(rot[2, 2]))))
 
 
 class World:
@@ -364,16 +509,58 @@ class World:
         self._gaps = [(g, gap_panels(g)) for g in config.gaps]
         self.gap_records = {g.name: GapRecord(g.name) for g in config.gaps}
         self.collisions: list[Collision] = []
+        self._floor_contact: bool | None = None   # unknown until the first step
+        self._prev = None                         # (lowest part, vertical speed, tilt) of the last step
         self.servo: ObstructableServo | None = None
         self._set_obstruction = None          # callable(min_size_m | None), see attach()
         self._obstruction_sent: float | None = None
 
+    @property
+    def ground_z_m(self) -> float:
+        """Where the plant's origin rests on the floor: the feet are gear_height_m below it."""
+        return self.config.floor_z_m + self.config.vehicle.gear_height_m
+
+    def start_pose(self, pos_enu_m=None, yaw_rad: float | None = None) -> tuple[np.ndarray, float]:
+        """The start (given, else the world's [start], else the origin), raised onto the feet."""
+        st = self.config.start
+        p = np.asarray(pos_enu_m if pos_enu_m is not None else (st.pos_enu_m if st else (0.0, 0.0, 0.0)), float)
+        yaw = yaw_rad if yaw_rad is not None else (st.yaw_enu_rad if st else 0.0)
+        p[2] = max(p[2], self.ground_z_m)
+        return p, float(yaw)
+
+    def check_start(self, pos_enu_m, yaw_rad: float, size_m: float) -> None:
+        """:class:`ConfigError` when the vehicle standing there would be inside an obstacle."""
+        p, _ = self.start_pose(pos_enu_m, yaw_rad)
+        rot = _rot_z(yaw_rad)
+        rim = rim_boxes(p, rot, size_m, self.rim_width_m, self.config.vehicle)
+        props = prop_discs(p, rot, self.model, size_m, self.config.vehicle)
+        where = f"start position {[round(float(v), 3) for v in p]} (yaw {yaw_rad:g} rad, size {size_m:g} m)"
+        for gap, panels in self._gaps:
+            c, part = footprint_clearance(rim, props, rot, panels)
+            if c <= 0.0:
+                raise ConfigError(f"{where} is inside the wall of gap {gap.name!r} of world "
+                                  f"{self.config.name!r} ({part}): choose a free start position")
+        for o in self.objects:
+            if any(obb_overlap(r, o.obb()) for r in rim):
+                raise ConfigError(f"{where} is inside object {o.name!r} of world {self.config.name!r}: "
+                                  f"choose a free start position")
+
     def attach(self, plant: Plant, set_obstruction=None) -> None:
         """Use an existing plant: captures stall ``set_obstruction(min_size_m | None)`` (e.g. a
-        servo board's ``set_obstruction_min_size_m``), by default the plant's own size model."""
+        servo board's ``set_obstruction_min_size_m``), by default the plant's own size model.
+        The plant's ground becomes the world's (the vehicle stands on its feet on the floor)."""
         self.servo = None
         self._set_obstruction = set_obstruction or plant.set_size_obstruction_m
         self._obstruction_sent = None
+        self._use_floor(plant)
+
+    def _use_floor(self, plant: Plant) -> None:
+        import dataclasses
+
+        plant.config = dataclasses.replace(plant.config, ground_z_m=self.ground_z_m)
+        if plant.x[2] <= self.ground_z_m + 1e-6:
+            plant.x[2] = self.ground_z_m
+            plant.on_ground = True
 
     # ------------------------------------------------------------------ plant
     def make_plant(self, plant_config: PlantConfig | None = None, initial_pos_enu_m=(0.0, 0.0, 0.0),
@@ -387,6 +574,7 @@ class World:
         plant = Plant(self.model, cfg, size_source=self.servo, initial_size_m=size0,
                       initial_pos_enu_m=initial_pos_enu_m)
         self.servo.plant = plant
+        self._use_floor(plant)
         return plant
 
     @property
@@ -401,25 +589,89 @@ class World:
         rot = rotmat_from_quat(s.quat_wxyz)
         self._objects_step(plant, s, rot)
         self._sync_obstruction(plant)
-        rim = rim_boxes(s.pos_enu_m, rot, s.size_m, self.rim_width_m, self.config.vehicle)
-        radius = math.hypot(s.size_m / 2 * math.sqrt(2), self.config.vehicle.thickness_m / 2 + abs(
-            self.config.vehicle.z_centre_m))
+        geo = self.config.vehicle
+        rim = rim_boxes(s.pos_enu_m, rot, s.size_m, self.rim_width_m, geo)
+        props = prop_discs(s.pos_enu_m, rot, self.model, s.size_m, geo)
+        m = self.model.config.motor
+        radius = math.hypot(s.size_m / 2 * math.sqrt(2), max(
+            geo.thickness_m / 2 + abs(geo.z_centre_m), abs(m.prop_z_m) + geo.prop_thickness_m / 2))
         for gap, panels in self._gaps:
             rec = self.gap_records[gap.name]
             # Exact clearance only where it could be a new minimum (or a collision).
             bound = min(rec.min_clearance_m, _TRACK_CLEARANCE_M)
+            if rec.last is not None:
+                # No point of the vehicle moved further than this since the last exact value:
+                # skip while that cannot give a contact or a new minimum (by the resolution).
+                c0, p0, r0, l0 = rec.last
+                moved = (float(np.linalg.norm(s.pos_enu_m - p0)) + float(np.linalg.norm(rot - r0)) * radius
+                         + abs(s.size_m - l0) / math.sqrt(2))
+                if c0 - moved > 0.0 and c0 - moved > bound - _TRACK_RESOLUTION_M:
+                    continue
             near = [p for p in panels if float(signed_distance(s.pos_enu_m[None], p)[0]) - radius < bound]
-            if not near:
+            if not near:   # every panel is at least `bound` away
+                rec.last = (bound, s.pos_enu_m.copy(), rot.copy(), s.size_m)
                 continue
-            c = clearance_m(rim, near)
+            c, part = footprint_clearance(rim, props, rot, near)
+            rec.last = (min(c, bound), s.pos_enu_m.copy(), rot.copy(), s.size_m)
             if c < rec.min_clearance_m:
                 rec.min_clearance_m, rec.size_at_min_m, rec.t_at_min_s = c, s.size_m, s.t_s
             if c <= 0.0:
-                self._collide(s, f"gap {gap.name}")
+                self._collide(s, f"gap {gap.name}", part)
         for o in self.objects:
             # an object inside the opening is pushed by the rim (or captured), not collided with
-            if o.state in ("placed", "resting") and not o.inside and any(obb_overlap(r, o.obb()) for r in rim):
-                self._collide(s, f"object {o.name}")
+            if o.state in ("placed", "resting") and not o.inside:
+                if float(np.linalg.norm(o.pos_enu_m - s.pos_enu_m)) > radius + 0.5 * math.hypot(*o.dims_m):
+                    continue   # bounding spheres apart
+                box = o.obb()
+                if any(obb_overlap(r, box) for r in rim):
+                    self._collide(s, f"object {o.name}")
+                else:
+                    hit = [k for k, d in enumerate(props) if float(
+                        signed_distance(disc_rim_points(d, rot), box).min()) <= d.half_thickness_m]
+                    if hit:
+                        self._collide(s, f"object {o.name}", f"prop {hit[0] + 1}")
+        self._floor_step(plant, s, rot, rim, props)
+
+    def lowest_part(self, pos_enu_m, rot: np.ndarray, size_m: float, rim=None, props=None) -> tuple[float, str]:
+        """Height of the vehicle's lowest point and what it is: feet, frame or prop N."""
+        geo = self.config.vehicle
+        rim = rim if rim is not None else rim_boxes(pos_enu_m, rot, size_m, self.rim_width_m, geo)
+        props = props if props is not None else prop_discs(pos_enu_m, rot, self.model, size_m, geo)
+        h = size_m / 2 - 0.01
+        feet = np.asarray(pos_enu_m) + (np.array([[h, h, 0], [-h, h, 0], [-h, -h, 0], [h, -h, 0]])
+                                        - [0, 0, geo.gear_height_m]) @ rot.T
+        best, part = float(feet[:, 2].min()), "feet"
+        frame = min(float(r.centre[2] - np.abs(r.rot[2]) @ r.half) for r in rim)
+        if frame < best - 1e-9:
+            best, part = frame, "frame"
+        sin_tilt = math.sqrt(max(0.0, 1.0 - float(rot[2, 2]) ** 2))
+        for k, d in enumerate(props):
+            z = float(d.centre[2]) - d.radius_m * sin_tilt - d.half_thickness_m * abs(float(rot[2, 2]))
+            if z < best - 1e-9:
+                best, part = z, f"prop {k + 1}"
+        return best, part
+
+    def _floor_step(self, plant: Plant, s, rot, rim, props) -> None:
+        """Floor contacts: fast, tilted, or not on the feet is a collision (judged on the state
+        just before the contact, since the plant levels and stops the vehicle when it lands)."""
+        floor = self.config.floor_z_m
+        near = s.pos_enu_m[2] - self.ground_z_m < s.size_m
+        lowest, part = self.lowest_part(s.pos_enu_m, rot, s.size_m, rim, props) if near else (math.inf, "")
+        contact = bool(s.on_ground) or lowest <= floor + 1e-4
+        if self._floor_contact is False and contact and self._prev is not None:
+            prev_part, speed, tilt = self._prev
+            cfg = self.config
+            why = []
+            if speed > cfg.touchdown_speed_max_m_s:
+                why.append(f"{speed:.2f} m/s > {cfg.touchdown_speed_max_m_s:g} m/s")
+            if math.degrees(tilt) > cfg.touchdown_tilt_max_deg:
+                why.append(f"tilted {math.degrees(tilt):.0f}° > {cfg.touchdown_tilt_max_deg:g}°")
+            if prev_part != "feet":
+                why.append(f"{prev_part} touched the floor")
+            if why:
+                self._collide(s, "floor", prev_part, "; ".join(why))
+        self._floor_contact = contact
+        self._prev = (part or "feet", float(-s.vel_enu_m_s[2]), _tilt_rad(rot))
 
     def _sync_obstruction(self, plant: Plant) -> None:
         min_size = self.obstruction_min_size_m
@@ -429,9 +681,10 @@ class World:
             (self._set_obstruction or plant.set_size_obstruction_m)(min_size)
             self._obstruction_sent = min_size
 
-    def _collide(self, s, what: str) -> None:
+    def _collide(self, s, what: str, part: str = "ring", detail: str = "") -> None:
         if not self.collisions or self.collisions[-1].what != what or s.t_s - self.collisions[-1].t_s > 0.1:
-            self.collisions.append(Collision(s.t_s, what, tuple(float(x) for x in s.pos_enu_m), s.size_m))
+            self.collisions.append(Collision(s.t_s, what, tuple(float(x) for x in s.pos_enu_m), s.size_m,
+                                             part, detail))
 
     def _objects_step(self, plant: Plant, s, rot: np.ndarray) -> None:
         yaw = math.atan2(rot[1, 0], rot[0, 0])

@@ -77,6 +77,7 @@ class AutopilotStatus:
     battery_remaining: float = math.nan      # fraction of the usable capacity
     status_texts: tuple[str, ...] = ()       # the newest few STATUSTEXTs
     autopilot_type: int = 0                  # HEARTBEAT.autopilot (MAV_AUTOPILOT: 12 PX4, 3 ArduPilot)
+    critical_texts: tuple[str, ...] = ()     # the newest few of severity CRITICAL or worse (a crash's reason)
 
 
 @dataclass
@@ -586,7 +587,11 @@ class MavlinkLink:
             text = "".join(parts[k] for k in sorted(parts))
             chunks.pop(msg.id, None)
         log.info("autopilot: %s", text)
-        self._status = replace(self._status, status_texts=(*self._status.status_texts[-9:], text))
+        critical = self._status.critical_texts
+        if msg.severity <= mavlink2.MAV_SEVERITY_CRITICAL:
+            critical = (*critical[-4:], text)
+        self._status = replace(self._status, status_texts=(*self._status.status_texts[-9:], text),
+                               critical_texts=critical)
 
     def _on_timesync(self, msg, now: float) -> None:
         if msg.tc1 != 0:

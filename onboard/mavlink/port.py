@@ -6,7 +6,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from onboard.mavlink.link import MavlinkLink
+from onboard.mavlink.link import MavlinkLink, mavlink2
 from onboard.mavlink.px4 import FlightMode, LandedState
 from onboard.service.ports import StateEstimate
 
@@ -26,6 +26,14 @@ class AutopilotPortAdapter:
 
     def on_ground(self) -> bool:
         return self.link.autopilot_status().landed_state in (LandedState.ON_GROUND, LandedState.UNDEFINED)
+
+    def crash_reason(self) -> str | None:
+        """Why the vehicle crashed (heartbeat MAV_STATE_EMERGENCY; the newest critical
+        STATUSTEXT), or None while it has not."""
+        status = self.link.autopilot_status()
+        if status.system_status != mavlink2.MAV_STATE_EMERGENCY:
+            return None
+        return status.critical_texts[-1] if status.critical_texts else "the autopilot reports an emergency"
 
     def battery_remaining_frac(self) -> float:
         value = self.link.autopilot_status().battery_remaining

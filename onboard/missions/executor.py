@@ -133,6 +133,20 @@ class MissionExecutor:
                 self.ctx.seg = self._idle_segment(grounded=True)
         self._flush()
 
+    def crashed(self, reason: str) -> None:
+        """The vehicle crashed (the autopilot says why): the running mission FAILS with the
+        reason and nothing more is flown; as after an e-stop, missions are accepted again once the
+        vehicle has been seen on the ground."""
+        with self._lock:
+            t = self._now()
+            if self._state is MissionState.RUNNING or self._pending is not None:
+                self._finish(MissionState.FAILED, EventKind.MISSION_FAILED, f"crashed: {reason}", t)
+            self._estopped = True
+            self._estimator = None
+            if self._anchor is not None:
+                self._seg = self._idle_segment(grounded=True)
+        self._flush()
+
     def hold_here(self, snap: VehicleSnapshot | None = None) -> None:
         """Finish the current segment, then end the mission (ABORTED) and hold there."""
         with self._lock:

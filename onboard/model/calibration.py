@@ -45,7 +45,9 @@ def _free_parameters(cfg: VehicleConfig) -> list[tuple[str, str, float, float]]:
     side = cfg.module.square_side_m
     free = [
         ("module", "thickness_m", 0.005, 0.06),
-        ("motor", "inset_m", 0.01, 0.06),
+        # The props stay inside the ring's square (the paper's largest dimension is L itself):
+        # the motor axis sits at least one prop radius in from the outer corner, under the rim.
+        ("motor", "inset_m", cfg.motor.prop_radius_m, max(cfg.motor.prop_radius_m, w) + 1e-6),
         ("motor", "z_m", -0.05, 0.0),
     ]
     for name, part in cfg.mounted().items():

@@ -44,6 +44,12 @@ class MotorCfg(_S):
     inset_m: NonNeg
     z_m: float
     spin_ccw: Annotated[list[bool], msgspec.Meta(min_length=4, max_length=4)]
+    prop_radius_m: Pos = 0.0508    # GEMFAN 4023: 4 inch diameter; the disc sits under the motor
+
+    @property
+    def prop_z_m(self) -> float:
+        """Body z of the prop disc: under the motor, which hangs under its module."""
+        return self.z_m - self.height_m / 2 - 0.005
 
 
 class RotorCfg(_S):
@@ -101,6 +107,9 @@ def vehicle_config_from_dict(raw: dict, source: str = "<dict>") -> VehicleConfig
         raise ConfigError(f"{source}: module.rim_width_m must be below module.square_side_m")
     if len(cfg.mounted()) != len(cfg.mounted_parts):
         raise ConfigError(f"{source}: mounted_parts names must be unique")
+    if cfg.motor.inset_m < cfg.motor.prop_radius_m - 1e-9:
+        raise ConfigError(f"{source}: motor.inset_m ({cfg.motor.inset_m} m) below motor.prop_radius_m "
+                          f"({cfg.motor.prop_radius_m} m): the props would stick out of the ring's square")
     if 2 * cfg.module.square_side_m > cfg.size.min_m + 1e-9:
         raise ConfigError(f"{source}: two modules ({2 * cfg.module.square_side_m} m) do not fit in the S size")
     return cfg

@@ -100,6 +100,7 @@ class ControlLoop:
         self._last_state_t = None
         self._dropout_since = None
         self._low_battery_handled = False
+        self._crashed = False
         self._size_m = model.size_max_m
         self._payload_key = None
         self._controllers_fresh = False
@@ -326,6 +327,15 @@ class ControlLoop:
 
     # --------------------------------------------------------------- supervision
     def _supervise(self, now: float, snap) -> None:
+        # A crash (the autopilot's emergency state) fails the mission with the autopilot's reason.
+        reason = self.autopilot.crash_reason()
+        if reason is None:
+            self._crashed = False
+        elif not self._crashed and self.phase in (FlightPhase.STARTING, FlightPhase.FLYING, FlightPhase.LANDING):
+            self._crashed = True
+            self._event("fault", f"the vehicle crashed: {reason}")
+            self.executor.crashed(reason)
+            self.phase = FlightPhase.IDLE
         running = self.executor.status().state.value == "running"
         if self.phase is FlightPhase.IDLE and running and self._commander is None:
             self.phase = FlightPhase.STARTING

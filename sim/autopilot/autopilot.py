@@ -322,7 +322,7 @@ class Autopilot:
                 self.report(6, "takeoff complete")
                 self.mode = FlightMode.AUTO_LOITER
         elif self.mode == FlightMode.AUTO_LAND:
-            floor = self.cfg.sim.initial_pos_enu_m[2] - 1.0
+            floor = self.home_enu_m[2] - 1.0
             self._target_enu_m[2] = max(floor, min(self._target_enu_m[2], est.pos_enu_m[2] + 0.3)
                                         - ap.land_speed_m_s * dt_s)
             vel_ref[2] = -ap.land_speed_m_s

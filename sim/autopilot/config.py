@@ -61,8 +61,8 @@ class _S(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 class SimCfg(_S):
     physics_rate_hz: Annotated[float, msgspec.Meta(ge=500, le=5000)] = 500.0
-    initial_pos_enu_m: Vec3 = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    initial_yaw_enu_rad: float = 0.0
+    initial_pos_enu_m: Vec3 | None = None   # None: the world's [start] pos_enu_m, else the origin
+    initial_yaw_enu_rad: float | None = None  # None: the world's [start] yaw_enu_rad, else 0
     initial_size_m: float = 0.414
     servo_board: Literal["none", "auto", "simavr", "shared-lib"] = "auto"  # auto: simavr where installed
     status_period_s: Pos = 0.2
@@ -247,7 +247,7 @@ class WorldRef(_S):
     """The world around the vehicle (sim/world.py): gaps, holes, objects."""
 
     file: str = ""                    # world TOML path, or a name in sim/worlds/; "" = empty world
-    crash_on_collision: bool = False  # a collision also kills the motors (the vehicle falls)
+    crash_on_collision: bool = True   # a collision (wall, frame, hard or tilted landing) kills the motors
 
 
 class SimVehicleConfig(_S):

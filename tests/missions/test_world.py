@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -9,8 +10,8 @@ import pytest
 from onboard.errors import ConfigError
 from onboard.model import VehicleModel
 from sim.world import (
-    GapConfig, ObjectConfig, VehicleGeometry, World, WorldConfig, clearance_m, footprint_extents_m,
-    gap_panels, load_world, rim_boxes,
+    GapConfig, ObjectConfig, VehicleGeometry, World, WorldConfig, clearance_m, footprint_clearance,
+    footprint_extents_m, gap_panels, load_world, prop_discs, rim_boxes,
 )
 
 MODEL = VehicleModel.default()
@@ -129,3 +130,83 @@ def test_that_a_world_file_with_an_error_names_the_field(tmp_path):
     p.write_text('schema_version = 1\nname = "x"\ncolour = "red"\n')
     with pytest.raises(ConfigError, match="colour"):
         load_world(p)
+
+
+def test_that_a_prop_below_the_rim_touching_a_plate_is_a_collision_the_rim_alone_would_miss():
+    # Above the flat frame's solid part: the rim's bottom (z - 0.04) clears the plate's top
+    # (1.22 m) by 5 mm, the prop discs hang 12 mm lower and cut into it.
+    world = World(WorldConfig(schema_version=1, name="t", gaps=[FRAME]), MODEL)
+    rot, pos = np.eye(3), (0.30, 0.0, 1.265)
+    assert clearance_m(rim_boxes(pos, rot, 0.414, MODEL.rim_width_m, GEO), gap_panels(FRAME)) == pytest.approx(
+        0.005, abs=5e-4)
+    c, part = footprint_clearance(rim_boxes(pos, rot, 0.414, MODEL.rim_width_m, GEO),
+                                  prop_discs(pos, rot, MODEL, 0.414, GEO), rot, gap_panels(FRAME))
+    assert c == 0.0 and part.startswith("prop")
+    plant = world.make_plant()
+    x = np.zeros(13)
+    x[0:3], x[6] = pos, 1.0
+    _step_at(world, plant, x, 0.05)
+    assert [(c.what, c.part[:4]) for c in world.collisions] == [("gap frame", "prop")]
+
+
+def test_that_the_props_keep_the_paper_slot_clearance_of_50_mm_per_side_at_0_30_m():
+    rot = np.eye(3)
+    c, _ = footprint_clearance(rim_boxes((0, 0, 1.0), rot, 0.30, MODEL.rim_width_m, GEO),
+                               prop_discs((0, 0, 1.0), rot, MODEL, 0.30, GEO), rot, gap_panels(SLOT))
+    assert c == pytest.approx(0.05, abs=1e-3)
+
+
+def _step_at(world, plant, x, seconds, vz=None):
+    """Move the vehicle kinematically from state ``x`` (at vertical speed ``vz``) and step the world."""
+    x = x.copy()
+    for _ in range(round(seconds / plant.config.dt_s)):
+        if vz is not None:
+            x[5] = vz
+            x[2] += vz * plant.config.dt_s
+        plant.reset_state(x)
+        plant.step()
+        world.step(plant)
+        if plant.on_ground:
+            break
+
+
+def _touchdown(vz: float, tilt_deg: float = 0.0) -> list:
+    world = World(WorldConfig(schema_version=1, name="t"), MODEL)
+    plant = world.make_plant()
+    a = math.radians(tilt_deg) / 2
+    x = np.zeros(13)
+    x[2], x[6:10] = world.ground_z_m + 0.25, (math.cos(a), math.sin(a), 0.0, 0.0)
+    plant.reset_state(x)
+    world.step(plant)
+    _step_at(world, plant, x, 2.0, vz)
+    assert plant.on_ground
+    return world.collisions
+
+
+def test_that_a_floor_contact_is_a_crash_when_fast_or_tilted_and_not_when_gentle_and_level():
+    assert _touchdown(-0.3) == []
+    assert _touchdown(-0.3, tilt_deg=20.0) == []
+    fast = _touchdown(-0.8)
+    assert [c.what for c in fast] == ["floor"] and re.search(r"0\.8\d m/s > 0\.5 m/s", fast[0].detail)
+    tilted = _touchdown(-0.3, tilt_deg=40.0)
+    assert [c.what for c in tilted] == ["floor"] and "tilted 40° > 30°" in tilted[0].detail
+
+
+def test_that_a_steeply_tilted_vehicle_meets_the_floor_with_a_prop_or_the_frame_not_its_feet():
+    world = World(WorldConfig(schema_version=1, name="t"), MODEL)
+    assert world.lowest_part((0, 0, 1.0), np.eye(3), 0.414)[1] == "feet"
+    a = math.radians(60)
+    rot = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+    assert world.lowest_part((0, 0, 1.0), rot, 0.414)[1] != "feet"
+
+
+def test_that_a_start_inside_a_wall_is_refused_and_the_worlds_own_start_is_free():
+    world = World(load_world("gap_horizontal"), MODEL)
+    with pytest.raises(ConfigError, match="inside the wall of gap 'slot'"):
+        world.check_start((0.0, 0.0, 0.0), 0.0, 0.414)
+    for name in ("gap_horizontal", "hole_vertical", "grasp_transport"):
+        w = World(load_world(name), MODEL)
+        pos, yaw = w.start_pose()
+        assert w.config.start is not None
+        w.check_start(pos, yaw, 0.414)
+    assert tuple(World(load_world("gap_horizontal"), MODEL).start_pose()[0]) == (-2.0, 0.0, 0.06)

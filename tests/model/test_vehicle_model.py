@@ -152,3 +152,24 @@ def test_that_the_calibration_fit_is_reproducible_and_matches_the_stored_values(
         section, name = key.split(".")
         cfg = MODEL.config.mounted().get(section) or getattr(MODEL.config, section)
         assert getattr(cfg, name) == pytest.approx(value, abs=6e-5), key
+
+
+def test_that_the_props_stay_inside_the_rings_square_at_every_size():
+    # The paper's largest dimension (0.414 m at L, 0.284 m at S) is the ring's square itself.
+    r = MODEL.config.motor.prop_radius_m
+    assert r == pytest.approx(0.0508)  # GEMFAN 4023: 4 inch
+    for size in SIZES:
+        motors = MODEL.at(size).motor_positions_m
+        assert np.all(np.abs(motors[:, :2]) + r <= size / 2 + 1e-9)
+
+
+def test_that_a_motor_inset_that_puts_the_props_outside_the_ring_is_refused():
+    import msgspec
+
+    from onboard.errors import ConfigError
+    from onboard.model.config import vehicle_config_from_dict
+
+    raw = msgspec.to_builtins(MODEL.config)
+    raw["motor"]["inset_m"] = 0.010
+    with pytest.raises(ConfigError, match="prop_radius_m"):
+        vehicle_config_from_dict(raw)
