@@ -59,11 +59,13 @@ def test_that_the_baseline_recovers_from_a_half_metre_offset(model, name, size):
 # Measured, 4 m x 2 m 8-figure morphing L<->S every 4 s (seed 0), mean / max position error [mm],
 # fraction of steps with a rotor at 6.5 N, peak rotor command [N]:
 #   v_max  PID mean/max  sat  peak    LQR mean/max  sat  peak
-#   1.5    4.8 / 10.6    0    5.07    4.6 / 9.7     0    5.62
-#   2.0    5.0 / 10.6    0    5.20    4.8 / 10.0    0    5.63
-#   2.5    5.4 / 10.6    0    5.40    5.1 / 9.5     0    5.88
+#   1.5    5.0 / 11.5    0    5.39    4.6 / 9.9     0    6.14
+#   2.0    5.4 / 11.5    0    5.46    4.8 / 10.2    0    6.15
+#   2.5    5.6 / 11.5    0    5.64    5.1 / 9.7     0    6.38
 # The error is mostly the measurement noise (noise-free: ~1.6 mm mean). Before the yaw gains and
-# the LQR's attitude filter the noise put the LQR at 6.5 N on 13-16 % of the steps.
+# the LQR's attitude filter the noise put the LQR at 6.5 N on 13-16 % of the steps. With the props
+# inside the ring (motor inset 50.8 mm, docs/model.md) the arms are 21 % shorter than the earlier
+# fit's: the LQR's peak rose from 5.6-5.9 N to 6.1-6.4 N, so the bound is the 6.5 N limit itself.
 @pytest.mark.parametrize("name", CONTROLLERS)
 @pytest.mark.parametrize("v_max_m_s", [1.5, 2.0, 2.5])
 def test_that_the_baseline_tracks_the_figure8_while_morphing_on_the_plant(model, name, v_max_m_s):
@@ -72,7 +74,7 @@ def test_that_the_baseline_tracks_the_figure8_while_morphing_on_the_plant(model,
     err = log.pos_error_m
     assert log.size_m.min() < SIZE_S_M + 0.01 and log.size_m.max() > SIZE_L_M - 0.01   # it did morph
     assert err.mean() < 0.008 and err.max() < 0.016
-    assert log.saturated_fraction(THRUST_MAX_N) < 0.005 and log.thrust_cmd_n.max() < 6.3
+    assert log.saturated_fraction(THRUST_MAX_N) < 0.005 and log.thrust_cmd_n.max() < THRUST_MAX_N
 
 
 # Hover with the mocap noise only (seed 0, after 0.5 s). Measured rotor-command std [N], S / L:
