@@ -346,7 +346,7 @@ def footprint_clearance(rim: list[Obb], props: list[PropDisc], rot: np.ndarray,
         if len(near):
             sd = np.minimum(sd, _disc_d(near, props).min(axis=1))
         k = int(np.argmin(sd))
-        if sd[k] < best:
+        if sd[k] < best - 0.0005:   # a tie (the disc's tip is on the square's edge): the ring
             best, part = float(sd[k]), f"prop {k + 1}"
     # Samples are at most ~5 mm apart: close to contact, decide touching exactly for the rim.
     if best < 0.006 and part == "ring" and any(obb_overlap(r, s) for r in rim for s in solids):
@@ -531,7 +531,7 @@ class World:
     def check_start(self, pos_enu_m, yaw_rad: float, size_m: float) -> None:
         """:class:`ConfigError` when the vehicle standing there would be inside an obstacle."""
         p, _ = self.start_pose(pos_enu_m, yaw_rad)
-        rot = _rot_z(yaw_rad)
+        rot = rot_z(yaw_rad)
         rim = rim_boxes(p, rot, size_m, self.rim_width_m, self.config.vehicle)
         props = prop_discs(p, rot, self.model, size_m, self.config.vehicle)
         where = f"start position {[round(float(v), 3) for v in p]} (yaw {yaw_rad:g} rad, size {size_m:g} m)"

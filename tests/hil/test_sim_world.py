@@ -45,7 +45,7 @@ def test_that_the_box_is_captured_carried_and_released_in_the_real_time_sim(sim_
     """With a board the FIRMWARE's loop stalls on the obstruction (size driven over the pty by
     the onboard ServoLink); without one the plant's size model stalls (DO_SET_ACTUATOR)."""
     sim = sim_vehicle({"sim": {"initial_pos_enu_m": [1.0, 0.0, 0.0], "servo_board": board},
-                       "world": {"file": "grasp_transport"}, "autopilot": {"takeoff_altitude_m": 0.9}})
+                       "world": {"file": "grasp_transport"}, "autopilot": {"takeoff_altitude_m": 0.84}})   # from its feet (z 0.06) to the box COG
     with MavlinkLink(MavlinkLinkConfig(url=sim.onboard_url)) as link, SizeDriver(sim, link, board) as drv:
         link.wait_connected(10.0)
         link.arm(timeout_s=2.0)
