@@ -14,7 +14,7 @@ from onboard.interface.schemas import (
 )
 from onboard.model import GRAVITY_M_S2
 
-from .harness import Sim
+from sim.mission_loop import Sim
 
 G = GRAVITY_M_S2
 M_VEHICLE = 1.665
