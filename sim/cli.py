@@ -14,6 +14,7 @@ COMMANDS = {
         "zenoh": "sim.bench.zenoh:run|mission round trip and telemetry throughput over Zenoh",
         "soak": "sim.bench.soak:run|repeat HIL missions for N minutes: memory, CPU, misses, reconnects",
         "uart": "sim.bench.uart:run|the onboard link on a baud-shaped pty vs UDP: load %, latency",
+        "mocap": "sim.bench.mocap:run|mocap → ODOMETRY → the autopilot's EV fusion: latency, estimate error",
     },
 }
 

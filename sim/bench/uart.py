@@ -39,6 +39,7 @@ def _run_one(baud: int | None, duration_s: float, workdir: Path) -> dict:
     status = workdir / f"st_{baud or 'udp'}.json"
     port = free_port()
     argv = [sys.executable, "-m", "sim.cli", "vehicle", "--servo-board", "none", "--mixer", "passthrough",
+            "--estimate", "truth",   # a sim used alone: the default streams (ODOMETRY, LOCAL_POSITION_NED, ...)
             "--status-file", str(status), "--gcs-port", str(free_port()), "--onboard-port", str(port)]
     url = f"udpin:127.0.0.1:{port}"
     if baud:
