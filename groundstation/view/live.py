@@ -90,6 +90,7 @@ class _Vehicle:
     last_path_s: float = -math.inf
     presence: str = "alive"
     telemetry: int = 0
+    last_t_s: float | None = None     # the vehicle clock of its last telemetry
 
 
 class FleetRelay:
@@ -179,6 +180,7 @@ class FleetRelay:
         vid = tel.vehicle_id
         v = self._vehicle(vid)
         v.telemetry += 1
+        v.last_t_s = tel.t_s
         pos, quat = tel.pose.pos_enu_m, tel.pose.quat_wxyz
         self.pub.foxglove("/tf", fx.FRAME_TRANSFORMS, v.scene.transforms(t_ns, pos, quat), t_ns)
         v.trail.add(pos)
@@ -222,6 +224,8 @@ class FleetRelay:
         v.presence = p.presence.value
         self.pub.foxglove("/log", fx.LOG, fx.log_message(t_ns, fx.log_level(v.presence),
                                                         f"link: vehicle {p.presence.value}", p.vehicle_id), t_ns)
+        if v.last_t_s is not None:
+            self._plot(p.vehicle_id, "links", {"t_s": v.last_t_s, "zenoh": {"state": v.presence}}, t_ns)
 
     def close(self, timeout_s: float = 2.0) -> None:
         self._stop.set()

@@ -154,3 +154,44 @@ def test_that_a_recorded_scene_draws_the_vehicle_at_the_logged_pose_and_size(tmp
         sizes.append((2 * extent, float(dict((kv["key"], kv["value"]) for kv in veh["metadata"])["size_m"])))
     sizes = np.array(sizes)
     assert np.abs(sizes[:, 0] - sizes[:, 1]).max() < 1.5e-3 and np.ptp(sizes[:, 1]) > 0.05   # it morphed
+
+
+def test_that_the_live_relay_turns_telemetry_and_events_into_the_scene_plots_and_log(tmp_path):
+    """FleetRelay fed as the Zenoh callbacks feed it, recorded by foxglove-sdk's own MCAP sink."""
+    import foxglove
+
+    from groundstation.view.live import FleetRelay, Publisher
+    from onboard.comms.station import Presence, VehiclePresence
+    from onboard.interface.schemas import Event, EventKind, PayloadState, Pose, Telemetry
+    from onboard.model import VehicleModel
+    from onboard.service.flightlog import read_flight_log
+
+    ctx = foxglove.Context()
+    out = tmp_path / "live.mcap"
+    writer = foxglove.open_mcap(out, context=ctx)
+    pub = Publisher(ctx)
+    relay = FleetRelay(pub, VehicleModel.default())
+    box = PayloadState(attached=True, mass_kg=0.2, shape="box", dimensions_m=(0.19, 0.12, 0.35),
+                       offset_body_m=(0.0, 0.01, 0.0))
+    for i in range(30):
+        relay.on_telemetry(Telemetry(vehicle_id="rr9", t_s=float(i), pose=Pose((0.1 * i, 0.0, 1.0)), size_m=0.33,
+                                     payload=box, path_ahead_enu_m=[(0.1 * i + 0.05, 0.0, 1.0), (0.1 * i + 0.3, 0.0, 1.0)]))
+        time.sleep(0.01)
+    relay.on_event(Event(vehicle_id="rr9", kind=EventKind.FAULT, t_s=3.0, message="motor 2 weak"))
+    relay.on_presence(VehiclePresence("rr9", Presence.LOST, 3.1))
+    deadline = time.monotonic() + 10
+    while relay.handled < 32 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    relay.close()
+    pub.close()
+    writer.close()
+    log = read_flight_log(out)
+    veh = next(e for e in log["/scene"].messages[-1]["entities"] if e["id"] == "rr9/vehicle")
+    payload = [c for c in veh["cubes"] if c["size"] == {"x": 0.19, "y": 0.12, "z": 0.35}]
+    assert len(payload) == 1 and payload[0]["pose"]["position"]["y"] == 0.01
+    assert log["/tf"].messages[-1]["transforms"][0]["translation"]["x"] == pytest.approx(2.9)
+    assert log["/rr9/tracking"].array("error_m")[-1] == pytest.approx(0.05)
+    assert log["/size"].array("size_m")[-1] == pytest.approx(0.33)   # the focused (first) vehicle, unprefixed
+    levels = [(m["level"], m["message"]) for m in log["/log"].messages]
+    assert (fx.ERROR, "fault: motor 2 weak") in levels and any("lost" in m for _, m in levels)
+    assert log["/rr9/links"].messages[-1]["zenoh"]["state"] == "lost"
