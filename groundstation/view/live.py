@@ -88,6 +88,7 @@ class _Vehicle:
     trail: sc.PathTrail = field(default_factory=sc.PathTrail)
     last_scene_s: float = -math.inf
     last_path_s: float = -math.inf
+    path_sent: int = -1
     presence: str = "alive"
     telemetry: int = 0
     last_t_s: float | None = None     # the vehicle clock of its last telemetry
@@ -195,8 +196,9 @@ class FleetRelay:
             self.pub.foxglove("/scene", fx.SCENE_UPDATE, fx.scene_update([
                 v.scene.vehicle_entity(t_ns, tel.size_m, tel.thrusts_n, view),
                 v.scene.path_entity(t_ns, "path_ahead", ahead, sc.PATH_AHEAD_RGBA)]), t_ns)
-        if now - v.last_path_s >= self.path_period_s - 1e-6:
-            v.last_path_s = now
+        if now - v.last_path_s >= self.path_period_s - 1e-6 and (v.trail.version != v.path_sent
+                                                                   or now - v.last_path_s >= 5.0):
+            v.last_path_s, v.path_sent = now, v.trail.version   # unchanged: every 5 s, for late clients
             self.pub.foxglove("/path", fx.SCENE_UPDATE, fx.scene_update([
                 v.scene.path_entity(t_ns, "path_flown", v.trail.with_current(pos), sc.PATH_FLOWN_RGBA)]), t_ns)
         t = tel.t_s

@@ -154,13 +154,16 @@ class VehicleScene:
 
 
 class PathTrail:
-    """The path flown, decimated: a point every ``spacing_m``; past ``max_points`` every other
-    point is dropped and the spacing doubles (bounded memory and message size)."""
+    """The path flown: a point every ``spacing_m``, the last ``max_points`` of them (30 m at the
+    defaults: bounded memory and message size on a long flight). ``version`` counts the points
+    added, so an unchanged trail (hovering) need not be sent again."""
 
     def __init__(self, spacing_m: float = 0.05, max_points: int = 600):
+        from collections import deque
+
         self.spacing_m = spacing_m
-        self.max_points = max_points
-        self.points: list[tuple[float, float, float]] = []
+        self.points: deque = deque(maxlen=max_points)
+        self.version = 0
 
     def add(self, pos_enu_m) -> None:
         p = (float(pos_enu_m[0]), float(pos_enu_m[1]), float(pos_enu_m[2]))
@@ -169,13 +172,11 @@ class PathTrail:
         if self.points and math.dist(self.points[-1], p) < self.spacing_m:
             return
         self.points.append(p)
-        if len(self.points) > self.max_points:
-            self.points = self.points[::2] if len(self.points) % 2 else self.points[::2] + [self.points[-1]]
-            self.spacing_m *= 2
+        self.version += 1
 
     def with_current(self, pos_enu_m) -> list:
         """The trail up to the vehicle's current position."""
-        return self.points + [tuple(float(v) for v in pos_enu_m)]
+        return [*self.points, tuple(float(v) for v in pos_enu_m)]
 
 
 # ----------------------------------------------------------------------------- mission geometry

@@ -4,7 +4,8 @@ The control loop calls :meth:`SceneLog.step` every period; it costs the loop a r
 few array copies: every message is built and encoded later, on the flight log's writer thread
 (:meth:`FlightLogWriter.log_lazy`), which also owns the path-flown trail. Rates: ``/tf`` at
 ``tf_rate_hz`` (50), ``/scene`` (vehicle, path ahead), ``/tracking`` and ``/limits`` at
-``scene_rate_hz`` (10), ``/mission_status`` too, ``/path`` (the path flown) at ``path_rate_hz`` (2); ``/world`` (the
+``scene_rate_hz`` (10), ``/mission_status`` too, ``/path`` (the path flown) at ``path_rate_hz`` (2)
+while it grows; ``/world`` (the
 mission's geometry) once per accepted mission, ``/log`` once per event.
 """
 from __future__ import annotations
@@ -38,6 +39,7 @@ class SceneLog:
         self._periods = {"tf": 1.0 / tf_rate_hz, "scene": 1.0 / scene_rate_hz, "path": 1.0 / path_rate_hz}
         self._last = {k: -math.inf for k in self._periods}
         self._trail = sc.PathTrail()          # touched only on the writer thread
+        self._path_sent = -1                  # the trail version last written
         self._grasp: list = []                # objects the current mission grasps (for the payload's shape)
         self._payload_key = None
         self._payload_view: sc.PayloadView | None = None
@@ -80,10 +82,15 @@ class SceneLog:
                 status = self.mission_status()
                 fl.log_lazy("/mission_status", lambda: {"t_s": now, **msgspec.to_builtins(status)}, log_time_ns=t_ns)
         if path:
-            trail = self._trail
-            fl.log_lazy("/path", lambda: fx.scene_update([
-                vs.path_entity(t_ns, "path_flown", trail.with_current(pos), sc.PATH_FLOWN_RGBA)]),
-                log_time_ns=t_ns)
+            fl.log_lazy("/path", lambda: self._path_message(t_ns, pos), log_time_ns=t_ns)
+
+    def _path_message(self, t_ns: int, pos):
+        """(writer thread) The path flown, or None while it has not grown (hovering)."""
+        if self._trail.version == self._path_sent:
+            return None
+        self._path_sent = self._trail.version
+        return fx.scene_update([self.scene.path_entity(t_ns, "path_flown", self._trail.with_current(pos),
+                                                       sc.PATH_FLOWN_RGBA)])
 
     def _payload(self, payload) -> sc.PayloadView | None:
         if payload is not self._payload_key:
