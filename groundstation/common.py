@@ -19,7 +19,7 @@ import msgspec
 
 from onboard.comms.config import ZenohConfig, zenoh_config_from_table
 from onboard.comms.station import GroundStation
-from onboard.clitools import finite_float
+from onboard.clitools import finite_float, fraction, positive_float  # noqa: F401 - the commands use common.*
 from onboard.errors import ConfigError
 from onboard.interface import keys
 from onboard.interface.limits import Geofence, VehicleLimits
@@ -30,21 +30,6 @@ DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 # vehicle's, read with the vehicle's loader.
 VEHICLE_KEYS = frozenset({"vehicle_id", "vehicle_model", "mavlink", "servo", "control", "mission", "log",
                           "faults", "nmpc", "executor"})
-
-
-def positive_float(text: str) -> float:
-    value = finite_float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number: {text!r}")
-    return value
-
-
-def fraction(text: str) -> float:
-    """argparse type: a number in [0, 1]."""
-    value = finite_float(text)
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1]: {text!r}")
-    return value
 
 
 def vehicle_id(text: str) -> str:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -65,17 +66,26 @@ def verbs(table: CommandTable, prefix: str = "") -> list[Verb]:
     return out
 
 
-def finite_float(text: str) -> float:
-    """argparse type: a finite number (no nan, no inf)."""
-    import math
+def number_type(convert: Callable[[str], float], ok: Callable[[float], bool], requirement: str,
+                kind: str = "a number") -> Callable[[str], float]:
+    """An argparse type: ``convert(text)`` (else "not KIND"), then ``ok(value)`` (else REQUIREMENT)."""
+    def parse(text: str):
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not {kind}: {text!r}") from None
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"{requirement}: {text!r}")
+        return value
+    return parse
 
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
-    return value
+
+# The command lines' number types (one definition each for the three programs).
+finite_float = number_type(float, math.isfinite, "not a finite number")
+positive_float = number_type(float, lambda v: 0 < v < math.inf, "must be a positive number")
+fraction = number_type(float, lambda v: 0.0 <= v <= 1.0, "must be in [0, 1]")
+positive_int = number_type(int, lambda v: v >= 1, "must be at least 1", "a whole number")
+port_number = number_type(int, lambda v: 0 <= v <= 65535, "port must be in 0..65535", "a port number")
 
 
 class _Parser(argparse.ArgumentParser):

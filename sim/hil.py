@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from onboard.errors import LinkTimeout, RingRotorError
+from sim.lifecycle import StartedInContext
 
 log = logging.getLogger(__name__)
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -132,7 +133,7 @@ class RigConfig:
     serial_baud: int | None = None           # the onboard link on a baud-shaped pty (serial URL), not UDP
 
 
-class HilRig:
+class HilRig(StartedInContext):
     """``with HilRig(RigConfig(...)) as rig: rig.gs("mission", "run", ...)``."""
 
     def __init__(self, cfg: RigConfig):
@@ -148,18 +149,7 @@ class HilRig:
         self.truth_log_path = self.workdir / f"truth_{cfg.vehicle_id}.csv"   # the sim's true pose, for the judge
         self.log_dir = self.workdir / "logs"
 
-    # ------------------------------------------------------------ lifecycle
-    def __enter__(self) -> "HilRig":
-        try:
-            self.start()
-        except BaseException:
-            self.close()
-            raise
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
+    # ------------------------------------------------------------ lifecycle (with HilRig(...): sim.lifecycle)
     def _spawn(self, name: str, argv: list[str]) -> Proc:
         p = Proc(name, argv, self.workdir / f"{name}.log")
         self.procs.append(p)

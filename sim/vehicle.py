@@ -35,6 +35,7 @@ from sim.autopilot.estimate import EstimateSource
 from sim.autopilot.faults import FaultSchedule
 from sim.autopilot.server import MavlinkServer, Snapshot
 from sim.battery import Battery, PowerModel
+from sim.lifecycle import StartedInContext
 from sim.mocap.metrics import EstimateMetrics
 from sim.plant import Plant, PlantConfig
 from sim.world import World, load_world
@@ -59,7 +60,7 @@ def open_servo_board(kind: str):
     return open_board(kind=kind)
 
 
-class SimVehicle:
+class SimVehicle(StartedInContext):
     """Owns every part of the simulated vehicle; single-threaded loop. Use as a context manager."""
 
     def __init__(self, config: SimVehicleConfig, status_file: str | Path | None = None,
@@ -83,18 +84,8 @@ class SimVehicle:
         self._stop = threading.Event()
 
     # ------------------------------------------------------------- lifecycle
-    def __enter__(self) -> "SimVehicle":
-        try:
-            self._open()
-        except BaseException:
-            self.close()
-            raise
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def _open(self) -> None:
+    def start(self) -> None:
+        """Open everything (truth log, servo board, sockets); ``with SimVehicle(...)`` calls it."""
         c = self.cfg
         if self.truth_log_path is not None:
             from sim.truth_log import TruthLogWriter

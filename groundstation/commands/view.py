@@ -17,30 +17,11 @@ import threading
 from pathlib import Path
 
 from groundstation import common
+from onboard.clitools import port_number, positive_int
 from onboard.errors import ConfigError
 
 log = logging.getLogger(__name__)
 LAYOUT_FILE = Path(__file__).resolve().parents[2] / "docs" / "foxglove_layout.json"
-
-
-def port_number(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"port must be in 0..65535: {text!r}")
-    return value
-
-
-def positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1: {text!r}")
-    return value
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -39,6 +39,7 @@ from onboard.mavlink.signing import SigningMAVLink
 from onboard.mavlink.timesync import Timesync
 from onboard.mavlink.wire import DatagramTooLarge, bad_kind, finite, parse_datagram
 from onboard.service.ports import StateEstimate  # the one state type (a leaf module: types and protocols)
+from onboard.threads import join_thread
 from onboard.mavlink.px4 import (
     KILL_MAGIC, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED, FlightMode, LandedState,
 )
@@ -175,11 +176,8 @@ class MavlinkLink:
 
     def close(self, timeout_s: float = 2.0) -> None:
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout_s)
-            if self._thread.is_alive():
-                log.error("MAVLink reader thread did not stop within %.1f s", timeout_s)
-            self._thread = None
+        join_thread(self._thread, timeout_s, "MAVLink reader thread")
+        self._thread = None
         if self._conn is not None:
             self._conn.close()
             self._conn = None

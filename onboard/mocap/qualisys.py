@@ -22,6 +22,7 @@ from onboard.errors import ConfigError
 from onboard.frames import MocapAlignment, qtm_rotmat_from_floats, quat_from_qtm_euler_deg, quat_from_rotmat
 from onboard.mocap.config import MocapSection
 from onboard.mocap.source import MocapSample, MocapState
+from onboard.threads import join_thread
 
 log = logging.getLogger(__name__)
 
@@ -88,11 +89,8 @@ class QualisysSource:
         loop, stop = self._loop, self._stop
         if loop is not None and stop is not None and loop.is_running():
             loop.call_soon_threadsafe(stop.set)
-        if self._thread is not None:
-            self._thread.join(timeout_s)
-            if self._thread.is_alive():
-                log.error("mocap reader thread did not stop within %.1f s", timeout_s)
-            self._thread = None
+        join_thread(self._thread, timeout_s, "mocap reader thread")
+        self._thread = None
         self.state = MocapState.CLOSED
 
     # ------------------------------------------------------------------ loop

@@ -34,6 +34,7 @@ import serial
 
 from onboard.errors import ConfigError, LinkError, LinkTimeout, ProtocolError
 from onboard.servo import protocol as p
+from onboard.threads import join_thread
 
 log = logging.getLogger(__name__)
 
@@ -160,11 +161,8 @@ class ServoLink:
 
     def close(self, timeout_s: float = 2.0) -> None:
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout_s)
-            if self._thread.is_alive():
-                log.error("servo link: reader thread did not stop within %.1f s", timeout_s)
-            self._thread = None
+        join_thread(self._thread, timeout_s, "servo link: reader thread")
+        self._thread = None
         self._drop_port()
         self._fail_pending(LinkError("servo link closed"))
         self._set_state(ServoLinkState.CLOSED)

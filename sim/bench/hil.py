@@ -32,10 +32,12 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from onboard.clitools import positive_float
 from onboard.errors import LinkError, LinkTimeout, RingRotorError
 from onboard.service.flightlog import read_flight_log
 from sim.autopilot.config import EstimateCfg
@@ -48,16 +50,6 @@ VEHICLE_ID = "rr-bench"
 PERIOD_MS = 10.0                  # the service's default 100 Hz
 BENCH_BATTERY_MAH = 1_000_000.0   # a sim battery no bench runs down (sim/battery.py capacity_mah)
 FIGURE8 = dict(v_max_m_s=1.5, size_m=None, length_m=3.0, width_m=1.5)   # size None: morphs continuously
-
-
-def positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0 < value < math.inf:
-        raise argparse.ArgumentTypeError(f"must be positive: {text!r}")
-    return value
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -387,37 +379,64 @@ def truth_tracking(truth, ref: list[dict]) -> dict:
             "covered": float(ok.mean()), "source": "sim truth"}
 
 
-def measure_flight(args) -> dict:
-    workdir = results_dir("bench_hil")
-    mission, estimate_s = flight_mission(args.duration_s)
-    load_before = os.getloadavg()
-    with progress("bench hil", total=1.0) as update:
-        update(0.0, "bench hil: NMPC solver cache")
+@dataclass
+class RigSession:
+    """What a bench flight on the rig leaves: its processes' samples, the operator's link
+    counters, the final sim and service status, the flight log's topics and the sim's truth."""
+
+    kind: str
+    sampler: ProcessSampler
+    links: dict
+    sim_status: dict
+    status: dict
+    logs: list
+    topics: dict[str, list[dict]]
+    truth: object
+
+
+def fly_on_rig(bench: str, args, fly: Callable, topics: tuple[str, ...], start_frac: float = 0.05) -> RigSession:
+    """Solver cache, rig (sim vehicle + onboard service), operator and process sampler; then
+    ``fly(operator, rig, update)``, landing, teardown, and the flight log's ``topics``."""
+    workdir = results_dir(f"bench_{bench}")
+    with progress(f"bench {bench}", total=1.0) as update:
+        update(0.0, f"bench {bench}: NMPC solver cache")
         ensure_solver()
-        update(0.02, "bench hil: starting the sim vehicle and the onboard service")
+        update(start_frac / 2, f"bench {bench}: starting the sim vehicle and the onboard service")
         rig = start_rig(workdir, args.servo_board)
         try:
             with Operator(rig.zenoh_endpoint) as op:
                 sampler = ProcessSampler({"sim": rig.sim.ps(), "onboard": rig.service.ps(), "bench": this_process()},
                                          args.sample_s).start()
                 kind = board_kind(rig)
-                update(0.05, f"bench hil: flying {mission.mission_id} (~{estimate_s:.0f} s)")
-                outcome, message = op.fly(mission, 2 * estimate_s + 60.0,
-                                          lambda f: update(0.05 + 0.9 * f))
+                fly(op, rig, update)
                 wait_disarmed(rig, 15.0)
                 sampler.stop()
                 links = op.snapshot()
-            update(0.96, "bench hil: reading the flight log")
+            update(0.97, f"bench {bench}: reading the flight log")
             sim_status = rig.sim_status()
             rig.stop_service()
             status = rig.service_status() or {}
             logs = rig.flight_logs()
         finally:
             rig.close()
-        truth = rig.truth()
-        wanted = ("/solver", "/commands", "/links", "/state", "/reference")
-        topics = {t: read.messages for t, read in read_flight_log(logs[-1], wanted).topics.items()}
-        update(1.0, "bench hil: done")
+        read = {t: rows.messages for t, rows in read_flight_log(logs[-1], topics).topics.items()}
+        update(1.0, f"bench {bench}: done")
+    return RigSession(kind, sampler, links, sim_status, status, logs, read, rig.truth())
+
+
+def measure_flight(args) -> dict:
+    mission, estimate_s = flight_mission(args.duration_s)
+    load_before = os.getloadavg()
+    flown: dict = {}
+
+    def fly(op, rig, update):
+        update(0.05, f"bench hil: flying {mission.mission_id} (~{estimate_s:.0f} s)")
+        flown["outcome"], flown["message"] = op.fly(mission, 2 * estimate_s + 60.0, lambda f: update(0.05 + 0.9 * f))
+
+    run = fly_on_rig("hil", args, fly, ("/solver", "/commands", "/links", "/state", "/reference"))
+    outcome, message = flown["outcome"], flown["message"]
+    kind, sampler, links, sim_status, status, logs, topics, truth = (
+        run.kind, run.sampler, run.links, run.sim_status, run.status, run.logs, run.topics, run.truth)
     t0, t1 = _flight_window(topics["/commands"])
     delay_s = column([r["mavlink"] for r in _in(topics["/links"], t0, t1)], "state_delay_s")
     return {
@@ -522,20 +541,25 @@ def _pair(d: dict) -> str:
     return "-" if d.get("median") is None else f"{d['median']:.3f} / {d['p99']:.3f}"
 
 
+def report(result: dict, out: Path, args, table: Callable[[dict], None]) -> None:
+    """Write the JSON; print it (--json) or the table, the warnings and where it went."""
+    write_json(out, result)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        table(result)
+        for w in result["warnings"]:
+            print(f"WARNING: {w}")
+        print(f"\nwrote {out} and {result['png']}")
+
+
 def run(args) -> int:
     result = measure_flight(args)
     samples = result.pop("_samples")
     out = args.out or results_dir() / "bench_hil.json"
     result["png"] = str(plot(samples, out.with_suffix(".png")))
     result["warnings"] = warnings(result)
-    write_json(out, result)
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        _table(result)
-        for w in result["warnings"]:
-            print(f"WARNING: {w}")
-        print(f"\nwrote {out} and {result['png']}")
+    report(result, out, args, _table)
     servo_lost = result["links"]["servo_state_changes"] > 0
     ok = result["mission"]["outcome"] == "completed" and not result["sim"]["crashed"] and not servo_lost
     return 0 if ok else 1

@@ -15,7 +15,6 @@ logs, MCAP) stays in results/bench_soak/. Exit 1 when a mission did not complete
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import time
@@ -25,13 +24,12 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from onboard.clitools import positive_float
 from onboard.interface.missionfile import load_mission_file
 from onboard.interface.validation import check_mission
-from onboard.service.flightlog import read_flight_log
-from sim.bench.common import print_table, progress, results_dir, write_json
+from sim.bench.common import print_table, results_dir
 from sim.bench.hil import (
-    Operator, ProcessSampler, board_kind, column, ensure_solver, loop_figures, positive_float, process_rows,
-    start_rig, this_process, wait_disarmed, warnings,
+    Operator, column, fly_on_rig, loop_figures, process_rows, report, wait_disarmed, warnings,
 )
 from sim.hil import REPO_ROOT
 
@@ -99,34 +97,18 @@ def _rss_slope(t: np.ndarray, rss: np.ndarray) -> float | None:
 def measure_soak(args) -> dict:
     mission = load_mission_file(args.mission)
     estimate_s = check_mission(mission)[1].duration_s
-    workdir = results_dir("bench_soak")
     load_before = os.getloadavg()
-    with progress("bench soak", total=1.0) as update:
-        update(0.0, "bench soak: NMPC solver cache")
-        ensure_solver()
-        update(0.01, "bench soak: starting the sim vehicle and the onboard service")
-        rig = start_rig(workdir, args.servo_board)
-        try:
-            with Operator(rig.zenoh_endpoint) as op:
-                sampler = ProcessSampler({"sim": rig.sim.ps(), "onboard": rig.service.ps(), "bench": this_process()},
-                                         args.sample_s).start()
-                kind = board_kind(rig)
-                t_start = time.monotonic()
-                flights = _fly_missions(op, rig, mission, args.minutes, estimate_s, update)
-                wait_disarmed(rig, 15.0)
-                t_end = time.monotonic()
-                sampler.stop()
-                links = op.snapshot()
-            update(0.98, "bench soak: reading the flight log")
-            sim_status = rig.sim_status()
-            rig.stop_service()
-            status = rig.service_status() or {}
-            logs = rig.flight_logs()
-        finally:
-            rig.close()
-        wanted = ("/solver", "/links", "/events")
-        topics = {t: read.messages for t, read in read_flight_log(logs[-1], wanted).topics.items()}
-        update(1.0, "bench soak: done")
+    flown: dict = {}
+
+    def fly(op, rig, update):
+        flown["t_start"] = time.monotonic()
+        flown["flights"] = _fly_missions(op, rig, mission, args.minutes, estimate_s, update)
+        flown["t_end"] = time.monotonic()
+
+    run = fly_on_rig("soak", args, fly, ("/solver", "/links", "/events"), start_frac=0.02)
+    t_start, t_end, flights = flown["t_start"], flown["t_end"], flown["flights"]
+    kind, sampler, links, sim_status, status, logs, topics = (
+        run.kind, run.sampler, run.links, run.sim_status, run.status, run.logs, run.topics)
     solver, link_rows = topics["/solver"], topics["/links"]
     series = sampler.series(t_start, t_end)
     processes = sampler.summary(t_start, t_end)
@@ -242,14 +224,7 @@ def run(args) -> int:
     result["warnings"] = warnings(result)
     if result["servo_board"] != "none" and not result["reconnects"]["servo_link_samples"]:
         result["warnings"].append("no servo link rows in the flight log: the servo link was not checked")
-    write_json(out, result)
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        _table(result)
-        for w in result["warnings"]:
-            print(f"WARNING: {w}")
-        print(f"\nwrote {out} and {result['png']}")
+    report(result, out, args, _table)
     m = result["missions"]
     servo_ok = result["servo_board"] == "none" or result["reconnects"]["servo_link_samples"] > 0
     return 0 if m["sent"] and m["completed"] == m["sent"] and not result["sim"]["crashed"] and servo_ok else 1

@@ -20,6 +20,7 @@ from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
+from onboard.clitools import positive_float, positive_int
 from onboard.comms import GroundStation, VehicleEndpoint, free_tcp_port, loopback_config
 from onboard.errors import LinkError
 from onboard.interface import Goto, Land, Mission, MissionReply, Takeoff, Telemetry
@@ -32,28 +33,16 @@ FULL = {"queries": 500, "vehicles": 10, "rate_hz": 50.0, "duration_s": 5.0, "war
 QUICK = {"queries": 30, "vehicles": 2, "rate_hz": 20.0, "duration_s": 1.0, "warmup": 5}
 
 
-def _positive(cast):
-    def parse(text: str):
-        try:
-            value = cast(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-        if not 0 < value < float("inf"):
-            raise argparse.ArgumentTypeError(f"must be positive: {text!r}")
-        return value
-    return parse
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
     p.add_argument("--out", type=Path, default=None,
                    help="results file (default results/bench_zenoh.json, or $RINGROTOR_RESULTS_DIR)")
     p.add_argument("--quick", action="store_true",
                    help=f"small counts, a few seconds: {', '.join(f'{k}={v}' for k, v in QUICK.items())}")
-    p.add_argument("--queries", type=_positive(int), help=f"mission round trips to time (default {FULL['queries']})")
-    p.add_argument("--vehicles", type=_positive(int), help=f"default {FULL['vehicles']}")
-    p.add_argument("--rate-hz", type=_positive(float), help=f"telemetry rate of each vehicle (default {FULL['rate_hz']:g})")
-    p.add_argument("--duration-s", type=_positive(float), help=f"telemetry phase length (default {FULL['duration_s']:g})")
+    p.add_argument("--queries", type=positive_int, help=f"mission round trips to time (default {FULL['queries']})")
+    p.add_argument("--vehicles", type=positive_int, help=f"default {FULL['vehicles']}")
+    p.add_argument("--rate-hz", type=positive_float, help=f"telemetry rate of each vehicle (default {FULL['rate_hz']:g})")
+    p.add_argument("--duration-s", type=positive_float, help=f"telemetry phase length (default {FULL['duration_s']:g})")
 
 
 def _config(port: int | None, connect_ports=()):

@@ -67,24 +67,36 @@ def load_library() -> ctypes.CDLL:
     return lib
 
 
-class CoreBoard:
-    """One instance of the firmware core (C): bytes in, control steps, pulse and bytes out."""
+class _CObject:
+    """A C object of the core library: ``sch_<kind>_new`` at construction, ``sch_<kind>_free`` at
+    close (or when garbage-collected)."""
+
+    KIND = ""
 
     def __init__(self) -> None:
         self._lib = load_library()
-        self._h = self._lib.sch_board_new()
+        self._h = getattr(self._lib, f"sch_{self.KIND}_new")()
         if not self._h:
-            raise MemoryError("sch_board_new")
-        self._tx = ctypes.create_string_buffer(4096)
-        self._state = ctypes.create_string_buffer(STATE_LEN)
+            raise MemoryError(f"sch_{self.KIND}_new")
 
     def close(self) -> None:
-        if self._h:
-            self._lib.sch_board_free(self._h)
+        if getattr(self, "_h", None):   # also when __init__ failed half-way
+            getattr(self._lib, f"sch_{self.KIND}_free")(self._h)
             self._h = None
 
     def __del__(self) -> None:
         self.close()
+
+
+class CoreBoard(_CObject):
+    """One instance of the firmware core (C): bytes in, control steps, pulse and bytes out."""
+
+    KIND = "board"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._tx = ctypes.create_string_buffer(4096)
+        self._state = ctypes.create_string_buffer(STATE_LEN)
 
     def rx(self, data: bytes) -> None:
         self._lib.sch_board_rx(self._h, data, len(data))
@@ -107,21 +119,14 @@ class CoreBoard:
         return self._lib.sch_version().decode()
 
 
-class CoreParser:
+class CoreParser(_CObject):
     """The C stream parser alone (for differential fuzzing against the Python parser)."""
 
+    KIND = "parser"
+
     def __init__(self) -> None:
-        self._lib = load_library()
-        self._h = self._lib.sch_parser_new()
+        super().__init__()
         self._out = (ctypes.c_uint8 * 64)()
-
-    def close(self) -> None:
-        if self._h:
-            self._lib.sch_parser_free(self._h)
-            self._h = None
-
-    def __del__(self) -> None:
-        self.close()
 
     def feed_byte(self, b: int) -> tuple[int, tuple[int, int, int, bytes] | None]:
         """(result code, (version, type, seq, payload) for frames and version errors)."""

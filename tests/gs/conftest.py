@@ -1,6 +1,7 @@
 """Loopback Zenoh fixtures: free ports, scouting off, every session closed in teardown."""
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
 import time
@@ -36,56 +37,36 @@ class FakeVehicle:
         self.endpoint.close()
 
 
+def closing_factory(build):
+    """A fixture body: yields ``make(*args)`` = ``build(*args)``, each object closed at teardown."""
+    with contextlib.ExitStack() as stack:
+        def make(*args, **kw):
+            obj = build(*args, **kw)
+            stack.callback(obj.close)
+            return obj
+        yield make
+
+
 @pytest.fixture
 def vehicles():
     """Factory: ``vehicles("v1")`` -> a FakeVehicle listening on a fresh port."""
-    made: list[FakeVehicle] = []
-
-    def make(vehicle_id: str, **kw) -> FakeVehicle:
-        v = FakeVehicle(vehicle_id, free_tcp_port(), **kw)
-        made.append(v)
-        return v
-
-    try:
-        yield make
-    finally:
-        for v in made:
-            v.close()
-
-
-@pytest.fixture
-def station_for():
-    """Factory: ``station_for(v1, v2)`` -> a GroundStation peer connected to those vehicles."""
-    made: list[GroundStation] = []
-
-    def make(*vehicles) -> GroundStation:
-        gs = GroundStation(loopback_config(None, tuple(v.port for v in vehicles)))
-        made.append(gs)
-        wait_for(lambda: set(gs.vehicles(0.5)) >= {v.endpoint.vehicle_id for v in vehicles})
-        return gs
-
-    try:
-        yield make
-    finally:
-        for gs in made:
-            gs.close()
+    yield from closing_factory(lambda vehicle_id, **kw: FakeVehicle(vehicle_id, free_tcp_port(), **kw))
 
 
 @pytest.fixture
 def stations():
     """Factory: ``stations(config, name=None)`` -> a GroundStation, closed in teardown."""
-    made: list[GroundStation] = []
+    yield from closing_factory(GroundStation)
 
-    def make(config, name=None) -> GroundStation:
-        gs = GroundStation(config, name)
-        made.append(gs)
+
+@pytest.fixture
+def station_for(stations):
+    """Factory: ``station_for(v1, v2)`` -> a GroundStation peer connected to those vehicles."""
+    def make(*vehicles) -> GroundStation:
+        gs = stations(loopback_config(None, tuple(v.port for v in vehicles)))
+        wait_for(lambda: set(gs.vehicles(0.5)) >= {v.endpoint.vehicle_id for v in vehicles})
         return gs
-
-    try:
-        yield make
-    finally:
-        for gs in made:
-            gs.close()
+    return make
 
 
 def wait_for(predicate, timeout_s: float = 5.0, what: str = "condition") -> None:

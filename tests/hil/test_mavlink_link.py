@@ -126,15 +126,20 @@ def test_that_offboard_is_denied_without_a_setpoint_stream(sim_vehicle):
         link.wait_for(lambda s: not s.armed, 2.0, "disarmed in the heartbeat")
 
 
+def hover_in_offboard(sim, link, mode: str, target) -> None:
+    """Fly to ``target`` streaming ``mode`` setpoints; the sim hovers there, level, in OFFBOARD."""
+    fly_to_hover(sim, link, mode, target)
+    st = sim.status()
+    assert st["mode"] == "OFFBOARD" and st["offboard_setpoint"] == mode
+    np.testing.assert_allclose(st["pos_enu_m"], target, atol=0.25)
+    assert st["tilt_deg"] < 10
+
+
 def test_that_rate_setpoints_lift_off_and_hover_then_their_loss_makes_the_sim_hold_land_and_disarm(sim_vehicle):
     sim = sim_vehicle(FAST_FAILSAFE)
     target = [0.0, 0.0, 1.0]
     with MavlinkLink(MavlinkLinkConfig(url=sim.onboard_url)) as link:
-        fly_to_hover(sim, link, "rates", target)
-        st = sim.status()
-        assert st["mode"] == "OFFBOARD" and st["offboard_setpoint"] == "rates"
-        np.testing.assert_allclose(st["pos_enu_m"], target, atol=0.25)
-        assert st["tilt_deg"] < 10
+        hover_in_offboard(sim, link, "rates", target)
         # The loop "dies": no more setpoints. Hold (AUTO_LOITER) near where it was, then land, then disarm.
         held = sim.wait_status(lambda s: s["mode"] == "AUTO_LOITER", 2.0, "failsafe hold")
         assert held["pos_enu_m"][2] > 0.7
@@ -149,11 +154,7 @@ def test_that_motor_commands_lift_off_and_hover(sim_vehicle):
     sim = sim_vehicle(FAST_FAILSAFE)
     target = [0.0, 0.0, 0.8]
     with MavlinkLink(MavlinkLinkConfig(url=sim.onboard_url)) as link:
-        fly_to_hover(sim, link, "motors", target)
-        st = sim.status()
-        assert st["mode"] == "OFFBOARD" and st["offboard_setpoint"] == "motors"
-        np.testing.assert_allclose(st["pos_enu_m"], target, atol=0.25)
-        assert st["tilt_deg"] < 10
+        hover_in_offboard(sim, link, "motors", target)
         link.kill(timeout_s=2.0)
         sim.wait_status(lambda s: not s["armed"] and max(s["motor_outputs"]) == 0.0, 2.0, "motors stopped")
 

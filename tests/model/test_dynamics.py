@@ -1,18 +1,10 @@
 """The simulator's integrator conserves what rigid-body physics conserves."""
 import numpy as np
 
+from onboard.frames import rotmat_from_quat  # checked against an oracle in test_frames.py
 from onboard.model import VehicleModel
 from onboard.model import layout
 from onboard.model.dynamics import rk4_step_function
-
-
-def _rot(q):
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def test_that_torque_free_motion_conserves_angular_momentum_and_energy():
@@ -28,7 +20,7 @@ def test_that_torque_free_motion_conserves_angular_momentum_and_energy():
 
     def invariants(x):
         w = x[10:13]
-        h_world = _rot(x[6:10]) @ (j @ w)
+        h_world = rotmat_from_quat(x[6:10]) @ (j @ w)
         return h_world, 0.5 * w @ j @ w
 
     h0, e0 = invariants(x)

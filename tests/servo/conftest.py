@@ -1,6 +1,7 @@
 """Fixtures for the servo board tests: the firmware build, both simulated boards, a link."""
 from __future__ import annotations
 
+import contextlib
 import subprocess
 import threading
 import time
@@ -52,19 +53,16 @@ def board_kind(request, firmware_build) -> str:
 @pytest.fixture
 def make_board(board_kind, no_leaks):
     """Factory: start a board of the parametrised kind (open_board keywords); stopped at teardown."""
-    boards = []
+    stack = contextlib.ExitStack()   # closes what make() opened, at teardown
 
     def make(**kw):
         b = open_board(board_kind, **kw)
         assert b.kind == board_kind   # the board that runs is the one the test is named for
-        boards.append(b)
+        stack.callback(b.stop)
         return b.start()
 
-    try:
+    with stack:
         yield make
-    finally:
-        for b in boards:
-            b.stop()
 
 
 @pytest.fixture
@@ -76,36 +74,30 @@ def board(make_board):
 def make_link(request, make_board):
     """Factory: open a link (to ``board``, default: the ``board`` fixture) with config overrides;
     closed at teardown, before the boards stop."""
-    links = []
+    stack = contextlib.ExitStack()   # closes what make() opened, at teardown
 
     def make(board=None, **overrides) -> ServoLink:
         board = board or request.getfixturevalue("board")
         lk = ServoLink(ServoLinkConfig(board.pty_path, **overrides))
-        links.append(lk)
+        stack.callback(lk.close)
         return lk.open(timeout_s=3.0)
 
-    try:
+    with stack:
         yield make
-    finally:
-        for lk in links:
-            lk.close()
 
 
 @pytest.fixture
 def make_port(make_link):
     """Factory: a ServoPortAdapter over a new link to ``board``; closed at teardown."""
-    ports = []
+    stack = contextlib.ExitStack()   # closes what make() opened, at teardown
 
     def make(board=None, **link_overrides) -> ServoPortAdapter:
         port = ServoPortAdapter(make_link(board, **link_overrides))
-        ports.append(port)
+        stack.callback(port.close)
         return port
 
-    try:
+    with stack:
         yield make
-    finally:
-        for port in ports:
-            port.close()
 
 
 @pytest.fixture
