@@ -1,9 +1,15 @@
 """In-process closed-loop simulator, faster than real time.
 
-The truth :class:`sim.plant.Plant` runs at its own step (2 ms); the controller runs every
-``control_period_s`` (10 ms) on a state estimate with motion-capture-like noise. The size follows
-the servo's first-order model toward the planned profile L_ref(t). The controller sees the
-nominal model; the plant may differ (mass/inertia/COG mismatch, a constant disturbance force).
+The truth plant runs at its own step (2 ms); the controller runs every ``control_period_s``
+(10 ms). The size follows the servo's first-order model toward the planned profile L_ref(t).
+
+- ``profile`` ideal (or None): :class:`sim.plant.Plant`, the controller's own model with an
+  optional mismatch; the controller measures the truth plus white noise, without delay, and its
+  command acts at once.
+- ``profile`` realistic: :class:`sim.physics.RealisticPlant` (its own physics, the truth drawn
+  by ``seed``), :class:`sim.sensing.SensorSuite` (mocap at 120 Hz with latency, differentiated
+  velocity, gyro bias, the size through the servo board) and :class:`sim.sensing.CommandDelay`
+  (compute + link): about 30 ms from sensor to actuator.
 """
 from __future__ import annotations
 
@@ -17,7 +23,8 @@ import numpy as np
 
 from onboard.control.base import Controller, ControllerStatus, ReferenceWindow
 from onboard.model import VehicleModel
-from sim.plant import Plant, PlantConfig
+from sim.plant import PlantConfig
+from sim.profile import PlantProfile, make_plant
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +46,12 @@ class ClosedLoopConfig:
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     initial_pos_enu_m: tuple[float, float, float] | None = None   # default: the reference at t=0
     initial_size_m: float | None = None
+    profile: PlantProfile | None = None    # None: the ideal plant
+    seed: int = 0                          # realistic profile: the truth draw and the sensor noise
+
+    @property
+    def realistic(self) -> bool:
+        return self.profile is not None and self.profile.realistic
 
 
 @dataclass
@@ -58,6 +71,8 @@ class ClosedLoopLog:
     solve_ms: np.ndarray
     crashed: bool
     wall_s: float
+    rotor_thrusts_n: np.ndarray | None = None   # realised rotor thrusts (realistic: after lag, sag, spread)
+    meas_size_m: np.ndarray | None = None       # the size the controller knew
 
     @property
     def pos_error_m(self) -> np.ndarray:
@@ -99,7 +114,8 @@ def run_closed_loop(controller: Controller, reference: Callable[[float, float], 
     ref0 = reference(0.0, config.initial_size_m or model.size_max_m)
     start = np.asarray(config.initial_pos_enu_m if config.initial_pos_enu_m is not None else ref0.pos_enu_m[0])
     size0 = config.initial_size_m if config.initial_size_m is not None else float(ref0.size_m[0])
-    plant = Plant(model, config.plant, initial_size_m=size0, initial_pos_enu_m=start)
+    plant = make_plant(config.profile or PlantProfile(), model, config.seed, config.plant, initial_size_m=size0,
+                       initial_pos_enu_m=start)
     x0 = np.zeros(13)
     x0[0:3] = start
     x0[3:6] = ref0.vel_enu_m_s[0] if config.initial_pos_enu_m is None else 0.0
@@ -107,9 +123,17 @@ def run_closed_loop(controller: Controller, reference: Callable[[float, float], 
     plant.reset_state(x0)
     # Start with the rotors at the hover thrusts so the first instant is not a free fall.
     plant.thrusts_n = np.clip(ref0.thrusts_n[0], 0.0, None)
+    realistic = config.realistic
+    if realistic:
+        from sim.sensing import CommandDelay, SensorSuite
+
+        plant.set_rotor_thrusts_n(np.clip(ref0.thrusts_n[0], 0.0, None))
+        sensors = SensorSuite(config.profile.sensing, config.seed, config.plant.dt_s)
+        sensors.prime(plant.state())
+        delay = CommandDelay(config.profile.timing)
     substeps = int(round(config.control_period_s / config.plant.dt_s))
     n_steps = int(round(config.duration_s / config.control_period_s))
-    rows = {k: [] for k in ("t", "p", "v", "q", "w", "rp", "rw", "u", "L", "Lr", "step", "solve")}
+    rows = {k: [] for k in ("t", "p", "v", "q", "w", "rp", "rw", "u", "L", "Lr", "step", "solve", "T", "Lm")}
     status = []
     controller.reset()
     wall0 = time.perf_counter()
@@ -117,23 +141,35 @@ def run_closed_loop(controller: Controller, reference: Callable[[float, float], 
     for k in range(n_steps):
         t = k * config.control_period_s
         s = plant.state()
-        meas = np.concatenate([
-            s.pos_enu_m + rng.normal(0, n.pos_std_m, 3),
-            s.vel_enu_m_s + rng.normal(0, n.vel_std_m_s, 3),
-            _quat_noise(s.quat_wxyz, n.att_std_rad, rng),
-            s.rate_flu_rad_s + rng.normal(0, n.rate_std_rad_s, 3),
-        ])
-        ref = reference(t, s.size_m)
+        if realistic:
+            meas, size_meas = sensors.estimate(), float(sensors.size_m)
+        else:
+            meas = np.concatenate([
+                s.pos_enu_m + rng.normal(0, n.pos_std_m, 3),
+                s.vel_enu_m_s + rng.normal(0, n.vel_std_m_s, 3),
+                _quat_noise(s.quat_wxyz, n.att_std_rad, rng),
+                s.rate_flu_rad_s + rng.normal(0, n.rate_std_rad_s, 3),
+            ])
+            size_meas = s.size_m
+        ref = reference(t, size_meas)
         t0 = time.perf_counter()
-        params = stage_params(t, ref, s.size_m)
+        params = stage_params(t, ref, size_meas)
         out = controller.step(t, meas, ref, params)
         step_ms = (time.perf_counter() - t0) * 1e3
         if out.status is ControllerStatus.FAILED or not np.all(np.isfinite(out.thrusts_n)):
             raise RuntimeError(f"{controller.name} failed at t={t:.2f} s (no fallback in the batch simulator)")
-        plant.set_thrust_command_n(out.thrusts_n)
         plant.set_size_target_m(float(ref.size_m[0]))
-        for _ in range(substeps):
-            plant.step()
+        if realistic:
+            delay.push(t, out.thrusts_n)
+            for _ in range(substeps):
+                due = delay.due(plant.t_s)
+                if due is not None:
+                    plant.set_thrust_command_n(due)
+                sensors.observe(plant.step())
+        else:
+            plant.set_thrust_command_n(out.thrusts_n)
+            for _ in range(substeps):
+                plant.step()
         rows["t"].append(t)
         rows["p"].append(s.pos_enu_m)
         rows["v"].append(s.vel_enu_m_s)
@@ -141,7 +177,9 @@ def run_closed_loop(controller: Controller, reference: Callable[[float, float], 
         rows["w"].append(s.rate_flu_rad_s)
         rows["rp"].append(ref.pos_enu_m[0])
         rows["rw"].append(ref.rate_flu_rad_s[0])
-        rows["u"].append(plant.thrust_cmd_n.copy())
+        rows["u"].append(np.clip(out.thrusts_n, 0.0, None) if realistic else plant.thrust_cmd_n.copy())
+        rows["T"].append(s.thrusts_n)
+        rows["Lm"].append(size_meas)
         rows["L"].append(s.size_m)
         rows["Lr"].append(float(ref.size_m[0]))
         rows["step"].append(step_ms)
@@ -155,4 +193,5 @@ def run_closed_loop(controller: Controller, reference: Callable[[float, float], 
     wall = time.perf_counter() - wall0
     a = {k: np.asarray(v) for k, v in rows.items()}
     return ClosedLoopLog(a["t"], a["p"], a["v"], a["q"], a["w"], a["rp"], a["rw"], a["u"], a["L"], a["Lr"],
-                         status, a["step"], a["solve"], plant.crashed, wall)
+                         status, a["step"], a["solve"], plant.crashed, wall, a["T"], a["Lm"])
+

@@ -20,6 +20,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="hil: sim vehicle + onboard service + ground station on loopback; inproc: in-process")
     p.add_argument("--controller", choices=("nmpc", "pid", "lqr"), default="nmpc")
     p.add_argument("--no-plots", action="store_true")
+    from sim.profile import add_profile_argument
+
+    add_profile_argument(p)
 
 
 def _model_report() -> None:
@@ -38,7 +41,7 @@ def _model_report() -> None:
     print("Table I: J(L) = (0.0380, 0.0459, 0.0823), J(S) = (0.0144, 0.0188, 0.0317), COG(L) = (-27, -9) mm\n")
 
 
-def run_inproc(controller_name: str, plots: bool) -> int:
+def run_inproc(controller_name: str, plots: bool, profile_name: str = "realistic") -> int:
     from onboard.control.factory import make_controller
     from onboard.control.nmpc.stage_params import StageParamProvider
     from onboard.control.trajectories.figure8 import Figure8
@@ -48,6 +51,9 @@ def run_inproc(controller_name: str, plots: bool) -> int:
     from onboard.model import VehicleModel
     from sim.bench.common import progress, results_dir
     from sim.closed_loop import ClosedLoopConfig, run_closed_loop
+    from sim.profile import load_profile
+
+    profile = load_profile(profile_name)
 
     model = VehicleModel.default()
     centre = np.array([0.0, 0.0, 1.0])
@@ -58,7 +64,8 @@ def run_inproc(controller_name: str, plots: bool) -> int:
     provider = StageParamProvider(model, mode="morph_aware")
     print(f"== In-process closed loop: {controller_name}, hover + morph L->S->L, 8-figure at 1.5 m/s while morphing")
     ctrl = make_controller(controller_name, model, progress=lambda msg: print(f"   [solver] {msg}", file=sys.stderr))
-    cfg = ClosedLoopConfig(duration_s=traj.duration_s)
+    print(f"   plant profile: {profile.summary()}")
+    cfg = ClosedLoopConfig(duration_s=traj.duration_s, profile=profile)
     with progress("flying", 1.0) as update:
         result = run_closed_loop(ctrl, lambda t, size: builder.build(t, size)[0], model, cfg,
                                  lambda t, ref, size: provider.stage_params(size, ref.size_m), progress=update)
@@ -100,6 +107,9 @@ def _plot(result, path):
 
 
 def run(args) -> int:
+    from sim.profile import load_profile
+
+    print(f"== plant profile: {load_profile(args.profile).summary()} (--profile realistic|ideal)")
     _model_report()
     mode = args.mode
     if mode == "auto":
@@ -112,4 +122,4 @@ def run(args) -> int:
         from sim.hil_demo import run_hil_demo
 
         return run_hil_demo(args)
-    return run_inproc(args.controller, not args.no_plots)
+    return run_inproc(args.controller, not args.no_plots, args.profile)

@@ -60,11 +60,11 @@ def thrust_levels(log_path: Path) -> dict:
 
 
 def run_experiment(key: str, mission: str, world: str, start_enu_m, workdir: Path, plots: bool,
-                   servo_board: str = "auto") -> dict:
+                   servo_board: str = "auto", profile: str = "realistic") -> dict:
     from sim.hil import HilRig, RigConfig
 
     t0 = time.monotonic()
-    sim = {"sim": {"initial_pos_enu_m": list(start_enu_m)}}
+    sim = {"sim": {"initial_pos_enu_m": list(start_enu_m), "profile": profile}}
     # estimate "ev": the sim autopilot knows its position only from the service's mocap ODOMETRY
     with HilRig(RigConfig(workdir=workdir / key, world=world, sim=sim, servo_board=servo_board,
                           estimate="ev")) as rig:
@@ -93,14 +93,14 @@ def run_experiment(key: str, mission: str, world: str, start_enu_m, workdir: Pat
     return result
 
 
-def run_builtin_sequence(workdir: Path, plots: bool) -> dict:
+def run_builtin_sequence(workdir: Path, plots: bool, profile: str = "realistic") -> dict:
     """The onboard service's built-in flight: take off, morph L->S->L, 8-figure at 1.5 m/s, land."""
     from onboard.service.flightlog import read_flight_log
     from sim.hil import HilRig, RigConfig
 
     t0 = time.monotonic()
     with HilRig(RigConfig(workdir=workdir / "builtin", zenoh=False, autostart="builtin", exit_when_done=True,
-                          duration_s=150, estimate="ev")) as rig:
+                          duration_s=150, estimate="ev", sim={"sim": {"profile": profile}})) as rig:
         rc = rig.service.wait(180)
         sim = rig.sim_status()
         logs = rig.flight_logs()
@@ -130,9 +130,11 @@ def run_hil_demo(args) -> int:
 
     workdir = results_dir("demo")
     print("== HIL demo: sim vehicle + onboard service + ground station on 127.0.0.1", flush=True)
+    profile = getattr(args, "profile", "realistic")
+    print(f"   plant profile: {profile}", flush=True)
     results = []
     print("-- the built-in flight: take off, morph L->S->L, 8-figure at 1.5 m/s, land", flush=True)
-    res = run_builtin_sequence(workdir, not args.no_plots)
+    res = run_builtin_sequence(workdir, not args.no_plots, profile)
     results.append(res)
     print(f"   {'OK ' if res['ok'] else 'FAILED'} in {res['wall_s']:.0f} s, servo board {res['servo_board']}, "
           f"tracking error mean "
@@ -140,7 +142,7 @@ def run_hil_demo(args) -> int:
           f"log {res['log']}", flush=True)
     for key, title, mission, world, start in EXPERIMENTS:
         print(f"-- {title}: ringrotor-gs mission run rr1 {mission}", flush=True)
-        res = run_experiment(key, mission, world, start, workdir, not args.no_plots)
+        res = run_experiment(key, mission, world, start, workdir, not args.no_plots, profile=profile)
         results.append(res)
         line = f"   {'OK ' if res['ok'] else 'FAILED'} in {res['wall_s']:.0f} s, servo board {res['servo_board']}"
         if res.get("min_clearance_m"):
@@ -160,10 +162,11 @@ def run_hil_demo(args) -> int:
             print(res["gs_output"], file=sys.stderr)
     boards = sorted({str(r.get("servo_board")) for r in results})
     out = workdir / "demo_summary.json"
-    out.write_text(json.dumps(results, indent=1, default=str))
+    out.write_text(json.dumps({"profile": profile, "results": results}, indent=1, default=str))
     print(f"servo board that ran: {', '.join(boards)}"
           + ("" if boards == ["simavr"] else " (not the real firmware under simavr: build it with "
              "`make -C firmware_servo host` where libsimavr-dev is installed)"))
+    print(f"plant profile: {profile}")
     print(f"summary: {out}; flight logs and plots under {workdir}")
     return 0 if all(r["ok"] for r in results) else 1
 

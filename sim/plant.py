@@ -22,61 +22,16 @@ from onboard.frames import quat_from_yaw, yaw_from_quat  # pure math (one home);
 from onboard.model import GRAVITY_M_S2, Payload, VehicleModel
 from onboard.model import layout
 from onboard.model.dynamics import rk4_step_function
+from sim.plant_types import Mismatch, PlantConfig, PlantState, yaw_only
 
-
-@dataclass(frozen=True)
-class Mismatch:
-    """Differences between the truth plant and the controller's model (model mismatch)."""
-
-    mass_scale: float = 1.0
-    inertia_scale: float = 1.0
-    cog_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-
-@dataclass(frozen=True)
-class PlantConfig:
-    dt_s: float = 0.002                     # physics step (500 Hz)
-    servo_sigma_s: float = 0.15             # internal first-order size model time constant
-    servo_max_rate_m_s: float = 0.08        # size rate limit: the DS3230 at full speed (sim/servo_board/mechanics.py)
-    crash_speed_m_s: float = 2.5            # vertical impact speed counted as a crash
-    crash_tilt_rad: float = math.radians(75)
-    ground_z_m: float = 0.0
-    mismatch: Mismatch = field(default_factory=Mismatch)
-    f_ext_enu_n: tuple[float, float, float] = (0.0, 0.0, 0.0)   # constant disturbance force
-
-
-@dataclass
-class PlantState:
-    t_s: float
-    pos_enu_m: np.ndarray
-    vel_enu_m_s: np.ndarray
-    quat_wxyz: np.ndarray
-    rate_flu_rad_s: np.ndarray
-    acc_enu_m_s2: np.ndarray
-    thrusts_n: np.ndarray          # actual rotor thrusts after lag and saturation
-    size_m: float
-    on_ground: bool
-    crashed: bool
-
-    def vector(self) -> np.ndarray:
-        return np.concatenate([self.pos_enu_m, self.vel_enu_m_s, self.quat_wxyz, self.rate_flu_rad_s])
-
-    def specific_force_flu_m_s2(self) -> np.ndarray:
-        """What an accelerometer measures (body FLU), excluding gravity's reaction on the ground."""
-        from onboard.frames import quat_multiply  # small helper, pure numpy
-        a = self.acc_enu_m_s2 - np.array([0.0, 0.0, -GRAVITY_M_S2])
-        q = self.quat_wxyz
-        qc = q * np.array([1, -1, -1, -1])
-        return quat_multiply(quat_multiply(qc, np.concatenate([[0.0], a])), q)[1:]
-
-
-def yaw_only(q: np.ndarray) -> np.ndarray:
-    """The heading part of an attitude (level, same yaw)."""
-    return quat_from_yaw(yaw_from_quat(q))
+__all__ = ["Mismatch", "Plant", "PlantConfig", "PlantState", "yaw_only"]
 
 
 class Plant:
-    """Truth plant. Not thread-safe: one owner steps it."""
+    """Truth plant of the ``ideal`` profile (the controller's model). Not thread-safe: one owner
+    steps it. The ``realistic`` profile's plant is :class:`sim.physics.RealisticPlant`."""
+
+    profile_name = "ideal"
 
     def __init__(self, model: VehicleModel | None = None, config: PlantConfig | None = None,
                  size_source: Callable[[], float] | None = None, initial_size_m: float | None = None,

@@ -37,7 +37,8 @@ from sim.autopilot.server import MavlinkServer, Snapshot
 from sim.battery import Battery, PowerModel
 from sim.lifecycle import StartedInContext
 from sim.mocap.metrics import EstimateMetrics
-from sim.plant import Plant, PlantConfig
+from sim.plant import PlantConfig
+from sim.profile import add_profile_argument, load_profile, make_plant
 from sim.world import World, load_world
 
 log = logging.getLogger(__name__)
@@ -104,8 +105,11 @@ class SimVehicle(StartedInContext):
             pos = np.asarray(c.sim.initial_pos_enu_m or (0.0, 0.0, 0.0), dtype=float)
             yaw = c.sim.initial_yaw_enu_rad or 0.0
         self.start_enu_m, self.start_yaw_rad = pos, yaw
-        self.plant = Plant(self.model, PlantConfig(dt_s=self.dt_s), size_source=size_source,
-                           initial_size_m=c.sim.initial_size_m, initial_pos_enu_m=pos)
+        self.profile = load_profile(c.sim.profile)
+        # The realistic plant's speed ceiling follows this vehicle's battery (created below).
+        self.plant = make_plant(self.profile, self.model, c.sim.seed, PlantConfig(dt_s=self.dt_s),
+                                size_source=size_source, initial_size_m=c.sim.initial_size_m,
+                                initial_pos_enu_m=pos, voltage_source=lambda: self.battery.voltage_v)
         x = self.plant.x.copy()
         x[6:10] = quat_from_yaw(yaw)
         self.plant.x = x
@@ -207,7 +211,7 @@ class SimVehicle(StartedInContext):
 
     # ------------------------------------------------------------------ loop
     def describe(self) -> str:
-        parts = [self.autopilot.fw.describe()]
+        parts = [self.autopilot.fw.describe(), f"plant profile {self.profile.name}"]
         parts += [f"{n} pty {ep.link_path or ep.pty_path} at {ep.baud} baud" if hasattr(ep, "pty_path") else
                   f"{n} udp {self.cfg.mavlink.bind_host}:{ep.local_port} -> {ep.target[0]}:{ep.target[1]}"
                   for n, ep in self.endpoints.items()]
@@ -337,6 +341,7 @@ class SimVehicle(StartedInContext):
         return {
             "schema": STATUS_SCHEMA,
             "pid": os.getpid(),
+            "profile": self.profile.summary(),
             "t_s": round(self.steps * self.dt_s, 4),
             "links": {n: {"bind": [self.cfg.mavlink.bind_host, ep.local_port], "target": list(ep.target),
                           "peer": list(ep.peer) if ep.peer else None,
@@ -436,6 +441,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the autopilot's estimate: ev = its IMU fused with the vision odometry it receives "
                         "(default, as a real PX4/ArduPilot); truth = truth plus noise, for a sim used alone")
     p.add_argument("--mocap-port", type=int, help="TCP port of the simulated Qualisys RT server (0 = ephemeral)")
+    add_profile_argument(p, default=None)
 
 
 def config_with_overrides(args) -> SimVehicleConfig:
@@ -467,6 +473,9 @@ def config_with_overrides(args) -> SimVehicleConfig:
     cfg = msgspec.structs.replace(cfg, mavlink=msgspec.structs.replace(m, **changes))
     if args.servo_board:
         cfg = msgspec.structs.replace(cfg, sim=msgspec.structs.replace(cfg.sim, servo_board=args.servo_board))
+    if getattr(args, "profile", None):
+        load_profile(args.profile)       # a bad name fails here, before anything starts
+        cfg = msgspec.structs.replace(cfg, sim=msgspec.structs.replace(cfg.sim, profile=args.profile))
     if args.faults:
         cfg = msgspec.structs.replace(cfg, faults=[*cfg.faults, *load_faults(args.faults)])
     if args.world:

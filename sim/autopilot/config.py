@@ -65,6 +65,7 @@ class SimCfg(_S):
     initial_yaw_enu_rad: float | None = None  # None: the world's [start] yaw_enu_rad, else 0
     initial_size_m: float = 0.414
     servo_board: Literal["none", "auto", "simavr", "shared-lib"] = "auto"  # auto: simavr where installed
+    profile: str = "realistic"     # plant profile: realistic | ideal | a profile TOML (sim/profile.py)
     status_period_s: Pos = 0.2
     seed: int = 1
     # Geodetic origin of the local frame (PX4 SITL's default home), for GLOBAL_POSITION_INT/HOME.
