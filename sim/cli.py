@@ -8,7 +8,9 @@ COMMANDS = {
     "demo": "sim.demo:run|the quickstart demo",
     "servo-board": "sim.servo_board.cli:run|run only the simulated servo board on a pty",
     "bench": {
-        "tracking": "sim.bench.tracking:run|reproduce Table III: figure-8 tracking while morphing",
+        "table3": "sim.bench.table3:run|Table III from physics: figure-8 tracking while morphing, realistic plant, N seeds",
+        "tracking": "sim.bench.table3:run|alias of table3",
+        "crosscheck": "sim.bench.crosscheck:run|the realistic plant against RotorPy (open and closed loop, 5 s)",
         "solver": "sim.bench.solver:run|NMPC / PID / LQR step-time distributions",
         "hil": "sim.bench.hil:run|60 s HIL flight: jitter, deadline misses, latency, CPU",
         "zenoh": "sim.bench.zenoh:run|mission round trip and telemetry throughput over Zenoh",

@@ -57,6 +57,17 @@ def quat_rate(q: np.ndarray, w: np.ndarray) -> np.ndarray:
     ])
 
 
+def _inertia(v) -> np.ndarray:
+    jxx, jyy, jzz, jxy, jxz, jyz = (float(x) for x in v)
+    return np.array([[jxx, jxy, jxz], [jxy, jyy, jyz], [jxz, jyz, jzz]])
+
+
+def _scaled(j: np.ndarray, axis_scale: np.ndarray) -> np.ndarray:
+    """Scale the principal moments per axis; products of inertia by the geometric mean."""
+    s = np.sqrt(np.outer(axis_scale, axis_scale))
+    return j * s
+
+
 @dataclass(frozen=True)
 class Truth:
     """The truth of one flight: nominal values perturbed by one seed's draw.
@@ -68,8 +79,8 @@ class Truth:
     """
 
     mass_kg: float
-    inertia_s: np.ndarray        # (3,) diagonal at S
-    inertia_l: np.ndarray        # (3,) diagonal at L
+    inertia_s: np.ndarray        # (3, 3) at S, about the COG
+    inertia_l: np.ndarray        # (3, 3) at L
     cog_s_m: np.ndarray
     cog_l_m: np.ndarray
     motor_offset_m: np.ndarray   # (4, 3) position error of each hub
@@ -80,7 +91,7 @@ class Truth:
     @classmethod
     def draw(cls, profile: PlantProfile, seed: int | None) -> "Truth":
         b, u = profile.body, profile.uncertainty
-        jl, js = np.asarray(b.inertia_l_kg_m2, float), np.asarray(b.inertia_s_kg_m2, float)
+        jl, js = _inertia(b.inertia_l_kg_m2), _inertia(b.inertia_s_kg_m2)
         cl, cs = np.asarray(b.cog_l_m, float), np.asarray(b.cog_s_m, float)
         k_t = np.full(4, profile.rotor.k_t_n_per_rad_s2)
         axes = np.tile(E_Z, (4, 1))
@@ -88,8 +99,8 @@ class Truth:
             return cls(b.mass_kg, js, jl, cs, cl, np.zeros((4, 3)), axes, k_t, None)
         rng = np.random.default_rng([20261218, int(seed)])
         m = b.mass_kg * (1 + float(np.clip(rng.normal(0, u.mass_sigma_frac), -u.mass_bound_frac, u.mass_bound_frac)))
-        js = js * (1 + rng.uniform(-u.inertia_bound_frac, u.inertia_bound_frac, 3))
-        jl = jl * (1 + rng.uniform(-u.inertia_bound_frac, u.inertia_bound_frac, 3))
+        js = _scaled(js, 1 + rng.uniform(-u.inertia_bound_frac, u.inertia_bound_frac, 3))
+        jl = _scaled(jl, 1 + rng.uniform(-u.inertia_bound_frac, u.inertia_bound_frac, 3))
         cs = cs + np.clip(rng.normal(0, u.cog_sigma_m, 3), -u.cog_bound_m, u.cog_bound_m) * [1, 1, 0.4]
         cl = cl + np.clip(rng.normal(0, u.cog_sigma_m, 3), -u.cog_bound_m, u.cog_bound_m) * [1, 1, 0.4]
         off = np.column_stack([rng.uniform(-u.motor_position_bound_m, u.motor_position_bound_m, (4, 2)), np.zeros(4)])
@@ -100,7 +111,7 @@ class Truth:
         return cls(m, js, jl, cs, cl, off, axes, k_t, int(seed))
 
     def to_dict(self) -> dict:
-        return {"mass_kg": self.mass_kg, "inertia_s_kg_m2": self.inertia_s.tolist(),
+        return {"mass_kg": self.mass_kg, "inertia_s_kg_m2": self.inertia_s.round(6).tolist(),
                 "inertia_l_kg_m2": self.inertia_l.tolist(), "cog_s_m": self.cog_s_m.tolist(),
                 "cog_l_m": self.cog_l_m.tolist(), "motor_tilt_deg": np.degrees(np.arccos(self.thrust_axes[:, 2])).tolist(),
                 "k_t_n_per_rad_s2": self.k_t.tolist(), "seed": self.seed}
@@ -209,11 +220,10 @@ class RealisticPlant:
         w2 = (s * s - lo * lo) / (hi * hi - lo * lo)
         dw2 = 2 * s / (hi * hi - lo * lo)
         w1 = (s - lo) / (hi - lo)
-        j_diag = tr.inertia_s + w2 * (tr.inertia_l - tr.inertia_s)
-        dj = np.diag(dw2 * (tr.inertia_l - tr.inertia_s))
+        inertia = tr.inertia_s + w2 * (tr.inertia_l - tr.inertia_s)
+        dj = dw2 * (tr.inertia_l - tr.inertia_s)
         cog = tr.cog_s_m + w1 * (tr.cog_l_m - tr.cog_s_m)
         mass = tr.mass_kg
-        inertia = np.diag(j_diag)
         p = self.payload
         if p is not None and p.mass_kg > 0:
             m_p, off = float(p.mass_kg), np.asarray(p.offset_m, float)
@@ -442,26 +452,30 @@ class RealisticPlant:
             self.size_m = float(np.clip(self.size_m + rate * dt, lo, self.size_max_m))
         self.size_rate_m_s = (self.size_m - before) / dt
 
-    def _advance_rotors(self, dt: float) -> None:
+    def _advance_rotors(self, dt: float) -> np.ndarray:
+        """Exact first-order step of the rotor speeds; returns the speeds at mid-step, which the
+        body integration holds over the step (second-order accurate in the thrust's timing)."""
         r = self.profile.rotor
         target = np.minimum(self.omega_cmd_rad_s, self.omega_max_rad_s()) if not self.crashed else np.zeros(4)
         up = target > self.omega_rad_s
         tau = np.where(up, r.tau_up_s, r.tau_down_s)
-        self.omega_rad_s = target + (self.omega_rad_s - target) * np.exp(-dt / tau)
+        gap = self.omega_rad_s - target
+        self.omega_rad_s = target + gap * np.exp(-dt / tau)
+        return target + gap * np.exp(-0.5 * dt / tau)
 
     def step(self, dt_s: float | None = None) -> PlantState:
         dt = self.config.dt_s if dt_s is None else dt_s
         if dt != self.config.dt_s:
             raise ValueError("the plant integrates with its configured dt_s")
         self._advance_size(dt)
-        self._advance_rotors(dt)
+        omega_mid = self._advance_rotors(dt)
         if self._battery is not None:
             self._battery.step(dt, self._battery.power.power_w(self.rotor_thrusts_n(), self.size_m))
         if self.crashed:
             self.t_s += dt
             return self.state()
         v_before = self.x[3:6].copy()
-        c = self._step_constants(self.omega_rad_s, self.size_m, self.size_rate_m_s)
+        c = self._step_constants(omega_mid, self.size_m, self.size_rate_m_s)
         if self.on_ground:
             rot = rot_from_quat(self.x[6:10])
             force, _, _ = self._wrench(self.x, rot, c)

@@ -27,6 +27,7 @@ Pos = Annotated[float, msgspec.Meta(gt=0)]
 NonNeg = Annotated[float, msgspec.Meta(ge=0)]
 Frac = Annotated[float, msgspec.Meta(ge=0, lt=1)]
 Vec3 = Annotated[list[float], msgspec.Meta(min_length=3, max_length=3)]
+Vec6 = Annotated[list[float], msgspec.Meta(min_length=6, max_length=6)]
 
 
 class _S(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -37,8 +38,9 @@ class BodyCfg(_S):
     """Nominal mass properties and geometry of the truth (before the per-seed draw)."""
 
     mass_kg: Pos = 1.665
-    inertia_l_kg_m2: Vec3 = msgspec.field(default_factory=lambda: [0.0380, 0.0459, 0.0823])
-    inertia_s_kg_m2: Vec3 = msgspec.field(default_factory=lambda: [0.0144, 0.0188, 0.0317])
+    # [j_xx, j_yy, j_zz, j_xy, j_xz, j_yz] about the COG, body FLU
+    inertia_l_kg_m2: Vec6 = msgspec.field(default_factory=lambda: [0.0380, 0.0459, 0.0823, 0.0, 0.0, 0.0])
+    inertia_s_kg_m2: Vec6 = msgspec.field(default_factory=lambda: [0.0144, 0.0188, 0.0317, 0.0, 0.0, 0.0])
     cog_l_m: Vec3 = msgspec.field(default_factory=lambda: [-0.027, -0.009, 0.0])
     cog_s_m: Vec3 = msgspec.field(default_factory=lambda: [-0.0185, -0.0062, 0.0])
     size_min_m: Pos = 0.284

@@ -44,6 +44,7 @@ from sim.world import World, load_world
 log = logging.getLogger(__name__)
 
 STATUS_SCHEMA = 1
+PROFILE_ENV = "RINGROTOR_SIM_PROFILE"
 
 
 def _tilt_rad(q: np.ndarray) -> float:
@@ -473,9 +474,11 @@ def config_with_overrides(args) -> SimVehicleConfig:
     cfg = msgspec.structs.replace(cfg, mavlink=msgspec.structs.replace(m, **changes))
     if args.servo_board:
         cfg = msgspec.structs.replace(cfg, sim=msgspec.structs.replace(cfg.sim, servo_board=args.servo_board))
-    if getattr(args, "profile", None):
-        load_profile(args.profile)       # a bad name fails here, before anything starts
-        cfg = msgspec.structs.replace(cfg, sim=msgspec.structs.replace(cfg.sim, profile=args.profile))
+    # --profile, else $RINGROTOR_SIM_PROFILE (the HIL tests' conftest pins it), else the config's.
+    profile = getattr(args, "profile", None) or os.environ.get(PROFILE_ENV) or None
+    if profile:
+        load_profile(profile)            # a bad name fails here, before anything starts
+        cfg = msgspec.structs.replace(cfg, sim=msgspec.structs.replace(cfg.sim, profile=profile))
     if args.faults:
         cfg = msgspec.structs.replace(cfg, faults=[*cfg.faults, *load_faults(args.faults)])
     if args.world:

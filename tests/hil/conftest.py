@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import json
+import os
 import socket
 import sys
 import time
@@ -19,6 +20,12 @@ import pytest
 from sim.hil import Proc, free_port as _free_port, toml_dump
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
+
+# The HIL tests check the stack's logic and timing, and fly the IDEAL plant (sim/plant.py) until
+# the planner's gap margins come from the realistic plant's measured tracking (issue 10 §4).
+# `RINGROTOR_SIM_PROFILE=realistic pytest tests/hil` runs them on the realistic plant; the sim
+# vehicle, `make demo` and the benches default to realistic.
+os.environ.setdefault("RINGROTOR_SIM_PROFILE", "ideal")
 
 
 def free_udp_port() -> int:

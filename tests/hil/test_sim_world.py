@@ -52,7 +52,9 @@ def test_that_the_box_is_captured_carried_and_released_in_the_real_time_sim(sim_
         link.takeoff(timeout_s=2.0)
         sim.wait_status(lambda s: s["mode"] == "AUTO_LOITER" and s["pos_enu_m"][2] > 0.85, 8.0, "hover around the box")
         st = sim.status()
-        assert st["world"]["objects"]["box"]["state"] == "placed" and st["mass_kg"] == pytest.approx(1.665)
+        # the truth's own mass (1.665 kg; the realistic plant draws it per seed within 3 %)
+        m0 = st["mass_kg"]
+        assert st["world"]["objects"]["box"]["state"] == "placed" and m0 == pytest.approx(1.665, rel=0.03)
         drv.set_size(0.284)                               # close fully: the box is in the way
         st = sim.wait_status(lambda s: s["world"]["objects"]["box"]["captured"], 5.0, "capture")
         contact = BOX_FOOTPRINT_M + 2 * RIM_WIDTH_M
@@ -68,7 +70,7 @@ def test_that_the_box_is_captured_carried_and_released_in_the_real_time_sim(sim_
             assert board_state.target_um == 284000 and not board_state.flags & StateFlag.AT_TARGET
         else:
             assert st["size_target_m"] == pytest.approx(0.284)
-        assert st["world"]["payload"] == "box" and st["mass_kg"] == pytest.approx(1.865)
+        assert st["world"]["payload"] == "box" and st["mass_kg"] == pytest.approx(m0 + 0.2, abs=1e-3)
         box_z = st["world"]["objects"]["box"]["pos_enu_m"][2]
         assert box_z - st["pos_enu_m"][2] == pytest.approx(offset_m, abs=0.005)   # carried along
         assert box_z < 0.9 - 0.02                     # ... down with the vehicle (the autopilot's hold sags)
@@ -76,7 +78,7 @@ def test_that_the_box_is_captured_carried_and_released_in_the_real_time_sim(sim_
         drv.set_size(0.414)                               # open: it drops
         st = sim.wait_status(lambda s: s["world"]["objects"]["box"]["state"] == "resting", 5.0, "box on the floor")
         assert st["world"]["objects"]["box"]["pos_enu_m"][2] == pytest.approx(0.35 / 2)
-        assert st["world"]["payload"] is None and st["mass_kg"] == pytest.approx(1.665)
+        assert st["world"]["payload"] is None and st["mass_kg"] == pytest.approx(m0, abs=1e-3)
         assert not st["failed"] and st["armed"]
         texts = link.autopilot_status().status_texts
         assert any("box captured" in t for t in texts) and any("box released" in t for t in texts)

@@ -48,13 +48,14 @@ def test_that_the_truth_is_drawn_within_the_issue_bounds_and_differs_per_seed(pr
     draws = [Truth.draw(profile, s) for s in range(40)]
     masses = np.array([d.mass_kg for d in draws])
     assert np.all(np.abs(masses / b.mass_kg - 1) <= u.mass_bound_frac + 1e-12)
-    assert np.all(np.abs(np.array([d.inertia_l for d in draws]) / b.inertia_l_kg_m2 - 1) <= u.inertia_bound_frac)
+    jl = np.array([np.diag(d.inertia_l) for d in draws])
+    assert np.all(np.abs(jl / b.inertia_l_kg_m2[:3] - 1) <= u.inertia_bound_frac)
     assert np.all(np.abs(np.array([d.cog_s_m for d in draws]) - b.cog_s_m) <= u.cog_bound_m + 1e-12)
     tilt = np.degrees(np.arccos(np.array([d.thrust_axes[:, 2] for d in draws])))
     assert tilt.max() <= u.motor_tilt_bound_deg + 1e-9 and tilt.max() > 0.1
     assert len(set(masses.round(6))) == 40
     # size-dependent shape: the S/L inertia ratio differs between seeds
-    ratio = np.array([d.inertia_s[0] / d.inertia_l[0] for d in draws])
+    ratio = np.array([d.inertia_s[0, 0] / d.inertia_l[0, 0] for d in draws])
     assert ratio.std() > 0.02
 
 
@@ -96,8 +97,8 @@ def test_that_the_thrust_ceiling_falls_as_the_pack_drains(profile):
 
 
 def test_that_angular_momentum_is_kept_while_the_ring_contracts(profile):
-    """Spinning about z with no torque while the size shrinks: J_zz(L) ω_z stays (the J̇ω term);
-    ω_z grows as the inertia falls (free fall, far from the floor)."""
+    """Spinning about z with no torque while the size shrinks: |J(L) ω| stays (the J̇ω term; the
+    body-frame momentum only rotates); ω_z grows as the inertia falls (free fall, far from the floor)."""
     plant = hovering(profile, config=PlantConfig(ground_z_m=-100.0))
     plant.profile = PlantProfile(**{**{f: getattr(profile, f) for f in profile.__struct_fields__},
                                     "aero": type(profile.aero)(rotor_drag_k_d_kg_rad=0.0, induced_inflow_k_z_kg_rad=0.0,
@@ -109,12 +110,12 @@ def test_that_angular_momentum_is_kept_while_the_ring_contracts(profile):
     x[10:13] = [0.0, 0.0, 2.0]
     plant.reset_state(x)
     plant.set_size_target_m(profile.body.size_min_m)
-    h0 = plant.mass_properties()[1][2, 2] * plant.x[12]
+    h0 = np.linalg.norm(plant.mass_properties()[1] @ plant.x[10:13])
     for _ in range(500):
         plant.step()
-    jzz = plant.mass_properties()[1][2, 2]
+    h1 = np.linalg.norm(plant.mass_properties()[1] @ plant.x[10:13])
     assert plant.size_m < 0.34
-    assert jzz * plant.x[12] == pytest.approx(h0, rel=2e-3)
+    assert h1 == pytest.approx(h0, rel=2e-3)
     assert plant.x[12] > 2.2
 
 
