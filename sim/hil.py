@@ -23,6 +23,19 @@ log = logging.getLogger(__name__)
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
+def wait_until(predicate, timeout_s: float, what: str, poll_s: float = 0.05, before_each=lambda: None):
+    """The first truthy ``predicate()`` within ``timeout_s`` (polled), else :class:`LinkTimeout`
+    naming ``what``. ``before_each()`` may raise to stop early (e.g. a process died)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        before_each()
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll_s)
+    raise LinkTimeout(f"{what} not ready within {timeout_s:.0f} s")
+
+
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
@@ -230,15 +243,10 @@ class HilRig(StartedInContext):
             return None
 
     def _wait(self, predicate, timeout_s: float, what: str, proc: Proc | None = None):
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
+        def alive() -> None:
             if proc is not None and not proc.alive():
                 raise RingRotorError(f"{proc.name} exited early:\n{proc.output()}")
-            value = predicate()
-            if value:
-                return value
-            time.sleep(0.05)
-        raise LinkTimeout(f"{what} not ready within {timeout_s:.0f} s")
+        return wait_until(predicate, timeout_s, what, before_each=alive)
 
     def close(self) -> None:
         for p in reversed(self.procs):

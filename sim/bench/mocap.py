@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from sim.bench.common import results_dir, write_json
-from sim.hil import REPO_ROOT, free_port, toml_dump
+from sim.hil import REPO_ROOT, free_port, toml_dump, wait_until
 
 
 def add_arguments(p) -> None:
@@ -37,16 +37,6 @@ def _status(path: Path) -> dict:
         except (FileNotFoundError, json.JSONDecodeError):
             time.sleep(0.02)
     raise RuntimeError("no sim status file")
-
-
-def _wait(pred, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise RuntimeError(f"{what} not reached within {timeout_s:.0f} s")
 
 
 def run(args) -> int:
@@ -73,23 +63,23 @@ def run(args) -> int:
         try:
             print(f"bench mocap: sim {args.profile} --estimate ev, qtm-rt → ODOMETRY, hover {args.duration_s:g} s",
                   flush=True)
-            st = _wait(lambda: status.exists() and (s := _status(status)).get("mocap") and s, 20.0, "the sim")
+            st = wait_until(lambda: status.exists() and (s := _status(status)).get("mocap") and s, 20.0, "the sim")
             with MavlinkLink(MavlinkLinkConfig(url=f"udpin:127.0.0.1:{port}")) as link:
                 link.wait_connected(10.0)
                 fwd = MocapForwarder(MocapSection(enabled=True, port=st["mocap"]["port"]), link)
                 fwd.start()
                 try:
-                    _wait(link.state_estimate, 15.0, "a local position from the EV fusion")
+                    wait_until(link.state_estimate, 15.0, "a local position from the EV fusion")
                     link.arm(3.0)
                     link.takeoff(3.0)
-                    _wait(lambda: _status(status)["pos_enu_m"][2] > 0.9, 20.0, "the take-off")
+                    wait_until(lambda: _status(status)["pos_enu_m"][2] > 0.9, 20.0, "the take-off")
                     print("bench mocap: airborne on the EV estimate", flush=True)
                     t0, n0 = time.monotonic(), fwd.forwarded
                     time.sleep(args.duration_s)
                     rate_hz = (fwd.forwarded - n0) / (time.monotonic() - t0)
                     airborne = _status(status)
                     link.land(3.0)
-                    _wait(lambda: _status(status)["on_ground"], 30.0, "the landing")
+                    wait_until(lambda: _status(status)["on_ground"], 30.0, "the landing")
                     stats = fwd.stats()
                 finally:
                     fwd.close()

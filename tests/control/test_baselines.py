@@ -242,12 +242,19 @@ def test_that_the_pid_scales_the_printed_gains_on_roll_pitch_only():
     np.testing.assert_allclose(g.k_r_diag, [2.5, 2.5, 0.25])
     np.testing.assert_allclose(g.k_omega_diag, [0.46, 0.46, 0.23])
     np.testing.assert_allclose(LeeAttitudeGains.table_ii_literal().k_r_diag, 0.25)
-    with pytest.raises(ConfigError, match="k_omega_yaw_nm_s_per_rad"):
-        LeeAttitudeGains(k_omega_yaw_nm_s_per_rad=0.0)
-    with pytest.raises(ConfigError, match="attitude_filter_s"):
-        LqrGains(attitude_filter_s=-0.01)
-    with pytest.raises(ConfigError, match="r_yaw_torque"):
-        LqrGains(r_yaw_torque=0.0)
+
+
+@pytest.mark.parametrize("gains, field, value", [
+    (LeeAttitudeGains, "k_omega_yaw_nm_s_per_rad", 0.0),
+    (LqrGains, "attitude_filter_s", -0.01),
+    (LqrGains, "r_yaw_torque", 0.0),
+    (PositionGains, "k_i_1_s3", 4.5),                  # >= K_p K_v: unstable
+    (PositionGains, "k_i_1_s3", -0.1),
+    (PositionGains, "integral_limit_m_s2", 0.0),
+])
+def test_that_invalid_gains_are_refused_naming_the_field(gains, field, value):
+    with pytest.raises(ConfigError, match=field):
+        gains(**{field: value})
 
 
 @pytest.mark.parametrize("name", CONTROLLERS)
@@ -264,15 +271,9 @@ def test_that_a_non_finite_state_fails_safe(model, name):
     assert CONTROLLERS[name](model).step(0.0, np.full(13, np.nan), w, p).status is ControllerStatus.FAILED
 
 
-def test_that_integral_action_is_off_by_default_and_validated():
+def test_that_integral_action_is_off_by_default_and_stable_in_the_fallback():
     assert PositionGains().k_i_1_s3 == 0.0                       # Table II has no K_i
     assert 0.0 < PositionGains.fallback().k_i_1_s3 < 2.0 * 2.2
-    with pytest.raises(ConfigError, match="k_i_1_s3"):
-        PositionGains(k_i_1_s3=4.5)                              # >= K_p K_v: unstable
-    with pytest.raises(ConfigError, match="k_i_1_s3"):
-        PositionGains(k_i_1_s3=-0.1)
-    with pytest.raises(ConfigError, match="integral_limit_m_s2"):
-        PositionGains(integral_limit_m_s2=0.0)
 
 
 @pytest.mark.parametrize("name", CONTROLLERS)
