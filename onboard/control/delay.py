@@ -20,13 +20,16 @@ Use::
     comp = DelayCompensator(model, actuation_delay_s=0.004, send_latency_s=0.001)
     ctrl = DelayCompensatedController(make_controller("nmpc", model), comp)
     out = ctrl.step(t_state_s, state, ref, params)   # ref sampled at t_state_s (shifted here)
+    # or, in a step that starts after its state arrived (ref sampled at t_now_s):
+    out = ctrl.step_at(t_state_s, t_now_s, state, ref, params)
     ...send out...
     comp.mark_sent(t_sent_s)                         # optional: measured send time (service loop)
 
-Without :meth:`DelayCompensator.mark_sent` (a batch simulator, where computing takes no
-simulated time) the command counts as sent ``send_latency_s`` after its state. With it, the send
-latency is learnt (a low-pass of the measured state → sent times) and the recorded command moves
-to its real send time. Several wrappers may share one compensator (NMPC and its fallback: the
+The latency predicted over is measured where it can be: (step start − state stamp) +
+``send_latency_s`` (step start → command sent) + ``actuation_delay_s``. Without
+:meth:`DelayCompensator.mark_sent` (a batch simulator, where computing takes no simulated time)
+``send_latency_s`` stays as configured; with it, it is learnt (a low-pass of the measured step
+start → sent times) and the recorded command moves to its real send time. Several wrappers may share one compensator (NMPC and its fallback: the
 command history is the vehicle's, not a controller's).
 
 Times are seconds on one clock of the caller's choosing (monotonic in the service, simulated time
@@ -96,18 +99,21 @@ class DelayCompensator:
     def reset(self) -> None:
         """Forget the commands (e.g. on the ground, when nothing was flown)."""
         self._cmds: deque[tuple[float, np.ndarray]] = deque(maxlen=self._history_len)  # (t_sent_s, thrusts_n)
-        self._t_state_last: float | None = None
+        self._t_start_last: float | None = None
         self.last_horizon_s = 0.0
         self.predictions = 0
 
     @property
     def latency_s(self) -> float:
-        """State timestamp → command acts: the learnt send latency plus the actuation delay."""
+        """Step start → command acts: the learnt send latency plus the actuation delay."""
         return self.send_latency_s + self.actuation_delay_s
 
-    def apply_time(self, t_state_s: float) -> float:
-        """When a command computed from a state stamped ``t_state_s`` acts."""
-        return t_state_s + min(self.latency_s, self.max_horizon_s)
+    def apply_time(self, t_state_s: float, t_now_s: float | None = None) -> float:
+        """When a command computed from a state stamped ``t_state_s``, in a step that starts at
+        ``t_now_s`` (default: at the state's stamp), acts; never more than ``max_horizon_s``
+        after the state."""
+        start = t_state_s if t_now_s is None else max(t_state_s, t_now_s)
+        return min(start + self.latency_s, t_state_s + self.max_horizon_s)
 
     def record_command(self, t_sent_s: float, thrusts_n: np.ndarray) -> None:
         """A command sent at ``t_sent_s`` (it acts ``actuation_delay_s`` later)."""
@@ -117,23 +123,25 @@ class DelayCompensator:
 
     def mark_sent(self, t_sent_s: float) -> None:
         """The newest command really went out at ``t_sent_s``: move it there and learn the
-        state → sent latency from it."""
+        step start → sent latency (the step's own computing time) from it."""
         if not self._cmds:
             return
         _, u = self._cmds[-1]
         self._cmds[-1] = (float(t_sent_s), u)
-        if self._t_state_last is not None:
-            sample = min(max(t_sent_s - self._t_state_last, 0.0), self.max_horizon_s)
+        if self._t_start_last is not None:
+            sample = min(max(t_sent_s - self._t_start_last, 0.0), self.max_horizon_s)
             self.send_latency_s += self._latency_filter * (sample - self.send_latency_s)
 
     # --------------------------------------------------------------- predict
-    def predict(self, state: np.ndarray, t_state_s: float, t_target_s: float, params_row: np.ndarray) -> np.ndarray:
+    def predict(self, state: np.ndarray, t_state_s: float, t_target_s: float, params_row: np.ndarray,
+                t_now_s: float | None = None) -> np.ndarray:
         """``state`` (stamped ``t_state_s``) integrated to ``t_target_s`` with the model at
         ``params_row`` (one row of stage parameters: mass, inertia, drag, f_ext, ...).
+        ``t_now_s``: when this step started (for :meth:`mark_sent`; default the state's stamp).
 
         Returns a new array; the input unchanged when no command is known yet (nothing to
         integrate with) or when ``t_target_s <= t_state_s``."""
-        self._t_state_last = float(t_state_s)
+        self._t_start_last = float(t_state_s if t_now_s is None else max(t_now_s, t_state_s))
         horizon = min(t_target_s - t_state_s, self.max_horizon_s)
         x = np.array(state, dtype=float)
         self.last_horizon_s = 0.0
@@ -189,35 +197,48 @@ class DelayCompensator:
 
 
 def shift_reference(ref: ReferenceWindow, delta_s: float) -> ReferenceWindow:
-    """The reference window ``delta_s`` later (rows interpolated linearly, the last row held;
-    quaternions renormalised). ``delta_s`` is clipped to [0, ref.dt_s]."""
-    a = min(max(delta_s / ref.dt_s, 0.0), 1.0) if ref.dt_s > 0 else 0.0
+    """The reference window ``delta_s`` later, ``delta_s`` clipped to [0, ref.dt_s]: position,
+    velocity and acceleration by cubic Hermite interpolation between rows (each with its
+    derivative), the rest linearly (quaternions renormalised); the last row held."""
+    h = ref.dt_s
+    a = min(max(delta_s / h, 0.0), 1.0) if h > 0 else 0.0
     if a == 0.0:
         return ref
+    h00, h10, h01, h11 = 2 * a**3 - 3 * a**2 + 1, a**3 - 2 * a**2 + a, -2 * a**3 + 3 * a**2, a**3 - a**2
 
-    def sh(arr: np.ndarray) -> np.ndarray:
+    def lin(arr: np.ndarray) -> np.ndarray:
         out = arr.copy()
         out[:-1] += a * (arr[1:] - arr[:-1])
         return out
 
-    quat = sh(ref.quat_wxyz)
+    def hermite(arr: np.ndarray, deriv: np.ndarray) -> np.ndarray:
+        out = arr.copy()
+        out[:-1] = h00 * arr[:-1] + h10 * h * deriv[:-1] + h01 * arr[1:] + h11 * h * deriv[1:]
+        return out
+
+    quat = lin(ref.quat_wxyz)
     quat /= np.linalg.norm(quat, axis=1, keepdims=True)
-    return ReferenceWindow(dt_s=ref.dt_s, pos_enu_m=sh(ref.pos_enu_m), vel_enu_m_s=sh(ref.vel_enu_m_s),
-                           acc_enu_m_s2=sh(ref.acc_enu_m_s2), jerk_enu_m_s3=sh(ref.jerk_enu_m_s3),
-                           yaw_rad=sh(np.unwrap(ref.yaw_rad)), quat_wxyz=quat, rate_flu_rad_s=sh(ref.rate_flu_rad_s),
-                           thrusts_n=sh(ref.thrusts_n), size_m=sh(ref.size_m))
+    return ReferenceWindow(dt_s=h, pos_enu_m=hermite(ref.pos_enu_m, ref.vel_enu_m_s),
+                           vel_enu_m_s=hermite(ref.vel_enu_m_s, ref.acc_enu_m_s2),
+                           acc_enu_m_s2=hermite(ref.acc_enu_m_s2, ref.jerk_enu_m_s3),
+                           jerk_enu_m_s3=lin(ref.jerk_enu_m_s3), yaw_rad=lin(np.unwrap(ref.yaw_rad)),
+                           quat_wxyz=quat, rate_flu_rad_s=lin(ref.rate_flu_rad_s), thrusts_n=lin(ref.thrusts_n),
+                           size_m=lin(ref.size_m))
 
 
 class DelayCompensatedController:
     """Any controller, fed the state predicted to when its command acts.
 
     ``step(t_s, state, ref, params)``: ``t_s`` is the state's timestamp and ``ref`` the reference
-    sampled at ``t_s``; the state is predicted to :meth:`DelayCompensator.apply_time` and the
-    reference shifted to it (``shift_reference=False`` when the caller samples the reference at
-    ``apply_time`` itself). The inner controller's disturbance estimate, if it has one
-    (``observer.force_enu_n`` / ``torque_flu_nm``), is part of the prediction model. The output
-    is recorded as sent ``send_latency_s`` after the state (see :meth:`DelayCompensator.mark_sent`).
-    ``enabled = False`` passes everything through untouched (and still records the commands).
+    sampled at ``t_s``. :meth:`step_at` is the same for a step that starts later than its state
+    (the service's loop: ``ref`` sampled at ``t_now_s``). The state is predicted to
+    :meth:`DelayCompensator.apply_time` and the reference shifted to it (``shift_reference=False``
+    when the caller samples the reference at the apply time itself). The inner controller's
+    disturbance estimate, if it has one (``observer.force_enu_n`` / ``torque_flu_nm``), is part of
+    the prediction model. The inner controller is called with the apply time as its ``t_s``. The
+    output is recorded as sent ``send_latency_s`` after the step's start (see
+    :meth:`DelayCompensator.mark_sent`). ``enabled = False`` passes everything through untouched
+    (and still records the commands).
     """
 
     def __init__(self, inner, compensator: DelayCompensator, *, shift_reference: bool = True, enabled: bool = True):
@@ -228,6 +249,8 @@ class DelayCompensatedController:
         self.name = inner.name
 
     def __getattr__(self, name):          # inject_failure, solution, observer, ... of the inner one
+        if name == "inner":
+            raise AttributeError(name)
         return getattr(self.inner, name)
 
     def reset(self) -> None:
@@ -235,21 +258,26 @@ class DelayCompensatedController:
         self.compensator.reset()
 
     def step(self, t_s: float, state: np.ndarray, ref: ReferenceWindow, stage_params: np.ndarray) -> ControlOutput:
+        return self.step_at(t_s, t_s, state, ref, stage_params)
+
+    def step_at(self, t_state_s: float, t_now_s: float, state: np.ndarray, ref: ReferenceWindow,
+                stage_params: np.ndarray) -> ControlOutput:
         comp = self.compensator
+        t_now_s = max(t_now_s, t_state_s)
         if self.enabled:
-            t_apply = comp.apply_time(t_s)
+            t_apply = comp.apply_time(t_state_s, t_now_s)
             row = stage_params[0]
             obs = getattr(self.inner, "observer", None)
             if obs is not None and getattr(obs, "force_enu_n", None) is not None:
                 row = row.copy()
                 row[layout.SL_F_EXT] += obs.force_enu_n
                 row[layout.SL_TAU_EXT] += obs.torque_flu_nm
-            state = comp.predict(state, t_s, t_apply, row)
+            state = comp.predict(state, t_state_s, t_apply, row, t_now_s)
             if self.shift_reference:
-                ref = shift_reference(ref, t_apply - t_s)
+                ref = shift_reference(ref, t_apply - t_now_s)
             t_step = t_apply
         else:
-            t_step = t_s
+            t_step = t_now_s
         out = self.inner.step(t_step, state, ref, stage_params)
-        comp.record_command(t_s + comp.send_latency_s, out.thrusts_n)
+        comp.record_command(t_now_s + comp.send_latency_s, out.thrusts_n)
         return out

@@ -114,8 +114,8 @@ def test_that_the_shifted_reference_is_the_reference_sampled_later(model):
     ref, _ = builder.build(2.0)
     later, _ = builder.build(2.012)
     shifted = shift_reference(ref, 0.012)
-    np.testing.assert_allclose(shifted.pos_enu_m[:-1], later.pos_enu_m[:-1], atol=2e-3)
-    np.testing.assert_allclose(shifted.vel_enu_m_s[0], later.vel_enu_m_s[0], atol=2e-2)
+    np.testing.assert_allclose(shifted.pos_enu_m[:-1], later.pos_enu_m[:-1], atol=1e-4)
+    np.testing.assert_allclose(shifted.vel_enu_m_s[:-1], later.vel_enu_m_s[:-1], atol=1e-3)
     np.testing.assert_allclose(np.linalg.norm(shifted.quat_wxyz, axis=1), 1.0)
     assert shift_reference(ref, 0.0) is ref
 
@@ -206,3 +206,22 @@ def test_that_compensation_reduces_the_tracking_error_when_the_plant_acts_late(m
     # compensated, 3.8 mm undelayed (too slow to compile here; see the report of issue 12).
     assert compensated < 0.2 * plain, (compensated, plain)
     assert compensated < 3 * undelayed + 1e-3, (compensated, undelayed)
+
+
+def test_that_a_step_starting_after_its_state_predicts_over_the_wait_as_well(model):
+    params = model.stage_vectors(np.full(21, model.size_max_m))
+    traj = Figure8(length_m=3.0, width_m=1.5, v_max_m_s=1.5, ramp_s=1.0)
+    builder = ReferenceBuilder(model, traj, ConstantSize(model.size_max_m))
+    comp = DelayCompensator(model, actuation_delay_s=0.003, send_latency_s=0.001)
+    comp.record_command(0.0, np.full(4, 2.0))
+    inner = _Recorder()
+    ctrl = DelayCompensatedController(inner, comp)
+    ref_now, _ = builder.build(2.012)
+    ctrl.step_at(2.0, 2.012, tilted_state(), ref_now, params)      # the state is 12 ms old
+    t_s, state, ref = inner.calls[0]
+    assert t_s == pytest.approx(2.016)
+    assert comp.last_horizon_s == pytest.approx(0.016)
+    later, _ = builder.build(2.016)
+    np.testing.assert_allclose(ref.pos_enu_m[0], later.pos_enu_m[0], atol=1e-5)
+    comp.mark_sent(2.0135)
+    assert comp.send_latency_s == pytest.approx(0.001 + comp._latency_filter * 0.0005)
