@@ -43,7 +43,7 @@ from collections import deque
 import casadi as ca
 import numpy as np
 
-from onboard.control.base import ControlOutput, ReferenceWindow
+from onboard.control.base import ControllerStatus, ControlOutput, ReferenceWindow
 from onboard.model import VehicleModel, layout
 from onboard.model.dynamics import rk4_expr
 
@@ -237,7 +237,7 @@ class DelayCompensatedController:
     disturbance estimate, if it has one (``observer.force_enu_n`` / ``torque_flu_nm``), is part of
     the prediction model. The inner controller is called with the apply time as its ``t_s``. The
     output is recorded as sent ``send_latency_s`` after the step's start (see
-    :meth:`DelayCompensator.mark_sent`). ``enabled = False`` passes everything through untouched
+    :meth:`DelayCompensator.mark_sent`), unless it FAILED (the caller sends its fallback's). ``enabled = False`` passes everything through untouched
     (and still records the commands).
     """
 
@@ -279,5 +279,6 @@ class DelayCompensatedController:
         else:
             t_step = t_now_s
         out = self.inner.step(t_step, state, ref, stage_params)
-        comp.record_command(t_now_s + comp.send_latency_s, out.thrusts_n)
+        if out.status is not ControllerStatus.FAILED and np.all(np.isfinite(out.thrusts_n)):
+            comp.record_command(t_now_s + comp.send_latency_s, out.thrusts_n)   # a failed one is never sent
         return out

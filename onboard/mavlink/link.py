@@ -130,7 +130,7 @@ class MavlinkLink:
 
     def __init__(self, config: MavlinkLinkConfig, on_state: Callable[[StateEstimate], None] | None = None):
         self.config = config
-        self._on_state = on_state           # called from the reader thread: must not block
+        self._state_listeners: list[Callable[[StateEstimate], None]] = [on_state] if on_state else []
         self._state = MavlinkLinkState.CLOSED
         self._conn = None
         self._lock = threading.Lock()       # guards the pymavlink object (seq, signing) and sends
@@ -215,6 +215,11 @@ class MavlinkLink:
         """Block until the autopilot's heartbeat is heard; :class:`LinkTimeout` otherwise."""
         if not self._connected.wait(timeout_s):
             raise LinkTimeout(f"no autopilot heartbeat on {self.config.url} within {timeout_s:.1f} s")
+
+    def add_state_listener(self, callback: Callable[[StateEstimate], None]) -> None:
+        """``callback(estimate)`` on every new state estimate, from the reader thread: it must
+        not block (the control loop uses it to step as soon as a state arrives)."""
+        self._state_listeners.append(callback)
 
     def state_estimate(self) -> StateEstimate | None:
         """The newest state estimate (None before the first)."""
@@ -559,8 +564,8 @@ class MavlinkLink:
             self._min_offset_s = math.inf
         self._min_offset_s = min(self._min_offset_s, est.t_rx_s - est.t_autopilot_s)
         self._estimate = est
-        if self._on_state is not None:
-            self._on_state(est)
+        for callback in self._state_listeners:
+            callback(est)
 
     def _on_extended_sys_state(self, msg, now: float) -> None:
         try:

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import math
+import threading
+import time
 from dataclasses import asdict
 
 import numpy as np
@@ -14,9 +16,27 @@ from onboard.service.ports import StateEstimate
 class AutopilotPortAdapter:
     def __init__(self, link: MavlinkLink):
         self.link = link
+        self._new_state = threading.Condition()
+        link.add_state_listener(self._on_state)
+
+    def _on_state(self, _est) -> None:       # the link's reader thread
+        with self._new_state:
+            self._new_state.notify_all()
 
     def latest_state(self) -> StateEstimate | None:
         return self.link.state_estimate()
+
+    def wait_state(self, newer_than_s: float, timeout_s: float) -> StateEstimate | None:
+        deadline = time.monotonic() + timeout_s
+        with self._new_state:
+            while True:
+                est = self.link.state_estimate()
+                if est is not None and est.t_rx_s > newer_than_s:
+                    return est
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._new_state.wait(remaining)
 
     def is_armed(self) -> bool:
         return self.link.autopilot_status().armed

@@ -89,6 +89,8 @@ class ControlSection(_S):
     servo_sigma_s: PosFloat = SERVO_MODEL.sigma_s            # servo time constant: NMPC prediction, planner, contact
     servo_max_rate_m_s: PosFloat | None = SERVO_MODEL.max_rate_m_s  # servo size rate limit; None: unlimited
     solver_cache_dir: str | None = None         # default ~/.cache/ringrotor/nmpc
+    delay_compensation: bool = True             # predict the state to when the command acts (onboard/control/delay.py)
+    actuation_delay_s: Annotated[float, msgspec.Meta(ge=0, le=0.05)] = 0.0  # command sent → it acts (autopilot, ESCs)
 
     @property
     def period_s(self) -> float:

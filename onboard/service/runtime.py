@@ -71,7 +71,7 @@ class Service:
         from onboard.mavlink.port import AutopilotPortAdapter
         from onboard.missions.executor import MissionExecutor, builtin_sequence
         from onboard.service.flightlog import FlightLogWriter, default_log_path
-        from onboard.service.loop import ControlLoop
+        from onboard.service.loop import ControlLoop, ControlStack, LoopConfig, LoopPorts
 
         cfg = self.cfg
         # Controllers first: a missing solver cache compiles here (with progress), before any link.
@@ -117,15 +117,11 @@ class Service:
                 log.warning("servo board not available after %.0f s: morphing missions will be rejected "
                             "until it is", cfg.servo.connect_timeout_s)
         self.loop = ControlLoop(
-            model=self.model, controller=controller, fallback=fallback, stage_params=stage, executor=self.executor,
-            autopilot=self.autopilot, servo=self.servo, offboard_mode=self.mavlink_section.offboard_mode,
-            rate_hz=cfg.control.rate_hz, state_timeout_s=self.mavlink_section.state_timeout_s,
-            command_timeout_s=self.link_cfg.command_timeout_s * (self.link_cfg.command_retries + 1),
-            low_battery_frac=cfg.mission.low_battery_frac, flightlog=self.flightlog,
-            telemetry=self._telemetry if cfg.zenoh is not None else None,
-            telemetry_rate_hz=cfg.mission.telemetry_rate_hz, servo_keepalive_hz=cfg.servo.keepalive_hz,
-            state_dropout_land_s=cfg.mission.state_dropout_land_s, faults=cfg.faults,
-            event_sink=self._on_loop_event)
+            LoopConfig.from_service(cfg, self.mavlink_section, self.link_cfg),
+            LoopPorts(autopilot=self.autopilot, servo=self.servo, flightlog=self.flightlog,
+                      telemetry=self._telemetry if cfg.zenoh is not None else None, events=self._on_loop_event),
+            ControlStack(model=self.model, controller=controller, fallback=fallback, stage_params=stage,
+                         executor=self.executor))
         if self.flightlog is not None:
             from onboard.service.scene_log import SceneLog
 
@@ -161,6 +157,13 @@ class Service:
 
     # ------------------------------------------------------------- callbacks
     def _on_event(self, event) -> None:
+        """The executor's events (raised inside the loop's step): published off the loop's thread."""
+        if self.loop is not None:
+            self.loop.defer(self._publish_mission_event, event)
+        else:
+            self._publish_mission_event(event)
+
+    def _publish_mission_event(self, event) -> None:
         if self.flightlog is not None:
             self.flightlog.log("/mission", time.monotonic(), {"kind": event.kind.value, "message": event.message,
                                                               "mission_id": event.mission_id or ""})
@@ -172,23 +175,23 @@ class Service:
             except Exception as exc:  # noqa: BLE001 - telemetry must not stop the vehicle
                 log.warning("event not published: %s", exc)
 
-    # Loop events that are faults for the operator (the rest stay in the flight log).
-    _FAULT_KINDS = {"fault", "fallback", "motor_degraded", "estop", "gs_lost"}
+    def _on_loop_event(self, kind, message: str, data: dict) -> None:
+        """Loop events that are faults for the operator go to the ground station (the rest stay in
+        the flight log). On the loop's publishing thread."""
+        from onboard.service.loop import FAULT_EVENTS
 
-    def _on_loop_event(self, kind: str, message: str, data: dict) -> None:
-        if self.endpoint is None or kind not in self._FAULT_KINDS:
+        if self.endpoint is None or kind not in FAULT_EVENTS:
             return
         from onboard.interface.schemas import EventKind
 
-        self.endpoint.publish_event(EventKind.FAULT, f"{kind}: {message}", None,
+        self.endpoint.publish_event(EventKind.FAULT, f"{kind.value}: {message}", None,
                                     data={k: v for k, v in data.items() if isinstance(v, (int, float, str, bool))})
 
     def _snapshot(self):
-        loop = self.loop
         est = self.autopilot.latest_state()
         if est is None:
             raise LinkError("no state estimate from the autopilot yet")
-        return loop._snapshot(time.monotonic(), est)
+        return self.loop.vehicle_snapshot(self.loop.clock(), est)
 
     def _on_mission(self, mission):
         from onboard.interface.schemas import MissionReply
@@ -211,12 +214,16 @@ class Service:
 
     def _on_gs_lost(self) -> None:
         log.warning("ground station lost: finishing the segment, then holding")
-        self.loop.note_event("gs_lost", "ground station lost: finishing the segment, then holding")
+        from onboard.service.loop import LoopEvent
+
+        self.loop.note_event(LoopEvent.GS_LOST, "ground station lost: finishing the segment, then holding")
         self.executor.hold_here()
 
     def _on_gs_back(self) -> None:
         log.info("ground station back")
-        self.loop.note_event("gs_back", "ground station back")
+        from onboard.service.loop import LoopEvent
+
+        self.loop.note_event(LoopEvent.GS_BACK, "ground station back")
 
     def _submit_when_ready(self, mission, timeout_s: float = 10.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -251,14 +258,15 @@ class Service:
                            errors=c.dropouts + c.frozen_frames + c.jumps,
                            reconnects=max(0, getattr(self.mocap.source, "connects", 1) - 1))
 
-    def _telemetry(self, loop, snap) -> None:
+    def _telemetry(self, sample) -> None:
+        """A :class:`~onboard.service.loop.TelemetrySample` to Zenoh (on the loop's publishing thread)."""
         import msgspec
 
         from onboard.interface.schemas import (
             BatteryState, LinkStatus, PayloadState, Pose, SolverStats, Telemetry,
         )
 
-        out = loop.last_output
+        snap, out = sample.snapshot, sample.output
         payload = self.executor.payload()
         est = self.executor.estimate()
         ap = self.autopilot.stats()   # through the port (AutopilotPort), never the link behind it
@@ -279,9 +287,9 @@ class Service:
             servo=LinkStatus(state=str(servo_stats.get("state", "off")), rx=int(servo_link.get("frames_rx", 0)),
                              tx=int(servo_link.get("frames_tx", 0)), errors=int(servo_link.get("crc_errors", 0)),
                              reconnects=int(servo_link.get("reconnects", 0))),
-            solver=SolverStats(controller=loop.active_controller, status=out.status.value if out else "",
+            solver=SolverStats(controller=sample.controller, status=out.status.value if out else "",
                                solve_ms=float(out.solve_ms) if out else 0.0),
-            path_ahead_enu_m=self._path_ahead(loop.last_ref),
+            path_ahead_enu_m=self._path_ahead(sample.reference),
             mocap=self._mocap_status(LinkStatus),
         )
         if payload is not None:
@@ -332,15 +340,17 @@ class Service:
             return
         st = loop.stats
 
-        def pct(values, q):
-            return float(np.percentile(values, q)) if values else None
+        def pct(ring, q):
+            return float(np.percentile(ring.values(), q)) if len(ring) else None
 
         data = {
             "steps": st.steps, "deadline_misses": st.deadline_misses, "fallback_steps": st.fallback_steps,
             "state_dropouts": st.state_dropouts, "phase": loop.phase.value,
-            "step_ms": {"median": pct(st.step_ms, 50), "p99": pct(st.step_ms, 99), "max": max(st.step_ms, default=None)},
+            "predicted_steps": st.predicted_steps, "late_commands": st.late_commands,
+            "command_gaps": st.command_gaps, "dropped": loop.dropped,
+            "step_ms": {"median": pct(st.step_ms, 50), "p99": pct(st.step_ms, 99), "max": pct(st.step_ms, 100)},
             "period_ms": {"median": pct(st.period_ms, 50), "p99": pct(st.period_ms, 99),
-                          "std": float(np.std(st.period_ms)) if st.period_ms else None},
+                          "std": float(np.std(st.period_ms.values())) if len(st.period_ms) else None},
             "latency_ms": {"median": pct(st.latency_ms, 50), "p99": pct(st.latency_ms, 99)},
             "events": [{"t_s": t, "kind": k, "message": m} for t, k, m in loop.events],
             "mission": self.executor.status().state.value if self.executor else None,

@@ -92,7 +92,9 @@ def test_that_the_onboard_service_flies_the_builtin_sequence_in_hil(sim_vehicle,
     flying = np.array([m.get("phase") == "flying" for m in log["/commands"].messages])
     state, ref = log["/state"].array("pos_enu_m"), log["/reference"].array("pos_enu_m")
     assert len(state) == len(ref) == len(flying)
-    assert flying.sum() > 2000  # > 20 s of flight at 100 Hz
+    t_fly = log["/commands"].t_s[flying]
+    # > 20 s of flight; one step per state (100 Hz), fewer when a loaded machine delays the sim's
+    assert t_fly[-1] - t_fly[0] > 20.0 and flying.sum() > 50 * (t_fly[-1] - t_fly[0])
     # judged against the sim's TRUE position (its truth log), not the service's estimate
     err = truth_error(sim, log)[flying]
     print(f"\n[builtin] truth tracking error mean {np.nanmean(err) * 1e3:.1f} mm, max {np.nanmax(err) * 1e3:.1f} mm; "
