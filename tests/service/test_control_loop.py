@@ -418,16 +418,13 @@ class FakeLink:
         self.sent.append(time.monotonic())
 
     def _run(self):
-        from onboard.mavlink.link import VehicleStateEstimate
-
         next_t = time.monotonic() + 0.0037
         while not self._stop.is_set():
             delay = next_t - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
             now = time.monotonic()
-            est = VehicleStateEstimate(now, now, np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3),
-                                       "odometry")
+            est = StateEstimate(now, np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3), now, "odometry")
             self._estimate = est
             self.stamps.append(now)
             for cb in self._listeners:
