@@ -39,7 +39,7 @@ from onboard.control.delay import DelayCompensatedController, DelayCompensator
 from onboard.model import VehicleModel
 from onboard.model.allocation import thrust_to_motor_command
 from onboard.service.outbox import Outbox
-from onboard.service.ports import AutopilotPort, ServoPort, StateEstimate
+from onboard.service.ports import AutopilotPort, ServoPort, StateEstimate, VehicleSnapshot
 
 log = logging.getLogger(__name__)
 
@@ -156,7 +156,7 @@ class ControlStack:
 class TelemetrySample:
     """Handed to the telemetry port (on the publishing thread) every ``telemetry_period_s``."""
 
-    snapshot: object              # VehicleSnapshot of the step
+    snapshot: VehicleSnapshot     # of the step
     output: ControlOutput
     controller: str               # the active one
 
@@ -338,8 +338,6 @@ class ControlLoop:
     # ----------------------------------------------------------------- snapshot
     def vehicle_snapshot(self, now: float, est: StateEstimate):
         """What the loop knows about the vehicle now (for the executor and mission checks)."""
-        from onboard.missions.executor import VehicleSnapshot
-
         size = self.servo.measured_size_m() if self.servo is not None else None
         if size is not None and math.isfinite(size):
             self._size_m = float(np.clip(size, self.model.size_min_m, self.model.size_max_m))
