@@ -6,7 +6,7 @@ estimate) and would honour ``[mavlink] offboard_mode`` (its AUTOPILOT_VERSION an
 :mod:`onboard.mavlink.firmware`; a refusal names the parameter or firmware to change); the servo board answers and runs the expected firmware (``[servo]
 expected_firmware``, else ``firmware_servo/VERSION``); the NMPC solver for this exact problem
 is in the cache (never compiled here); the log directory is writable; the Zenoh endpoints
-parse. Exit code 0 when nothing FAILs (WARNs allowed), 1 when a check FAILs, 2 for bad input
+parse; ``[service]`` CPU affinity and scheduling are granted (WARN with the reason when not). Exit code 0 when nothing FAILs (WARNs allowed), 1 when a check FAILs, 2 for bad input
 (an unreadable or invalid config: the other checks are not run).
 """
 from __future__ import annotations
@@ -296,10 +296,21 @@ def check_mocap_lazy(t: Target) -> tuple[Verdict, str]:
     return check_mocap(t)
 
 
+def check_process(t: Target) -> tuple[Verdict, str]:
+    """``[service]`` CPU affinity and scheduling, tried on this process (the service gets the
+    same under the same unit): PASS when granted, WARN with the reason when refused."""
+    from onboard.service.realtime import apply_process_settings
+
+    svc = t.cfg.service
+    got = apply_process_settings(svc.cpu_affinity, svc.sched_policy, svc.sched_priority)
+    return (Verdict.PASS if got.granted else Verdict.WARN), got.summary()
+
+
 CHECKS: tuple[tuple[str, Callable[[Target], tuple[Verdict, str]]], ...] = (
     ("mavlink", check_mavlink), ("servo", check_servo), ("solver", check_solver),
     ("log_dir", check_log_dir), ("zenoh", check_zenoh), ("exposure", check_exposure),
     ("mocap", check_mocap_lazy),
+    ("process", check_process),
 )
 
 

@@ -1,8 +1,9 @@
 """``ringrotor-onboard run --config FILE``: the onboard service.
 
 Opens the MAVLink link (waits for the autopilot, with a timeout), the servo link, the Zenoh
-endpoint and the flight log; builds (or loads from the cache) the NMPC; then runs the 100 Hz
-control loop until SIGINT/SIGTERM, after which everything is closed in reverse order.
+endpoint and the flight log; builds (or loads from the cache) the NMPC; then runs the control
+loop (a step per state estimate) until SIGINT/SIGTERM, after which everything is closed in
+reverse order. ``[service]`` CPU affinity and scheduling are applied first, where permitted.
 """
 from __future__ import annotations
 
@@ -33,7 +34,12 @@ def run(args) -> int:
     from onboard.service.config import load_service_config
     from onboard.service.runtime import Service
 
+    from onboard.service.realtime import apply_process_settings
+
     cfg = load_service_config(args.config)
+    # Before any thread starts: the threads made later inherit the CPUs and the policy.
+    process = apply_process_settings(cfg.service.cpu_affinity, cfg.service.sched_policy, cfg.service.sched_priority)
+    (log.info if process.granted else log.warning)("process: %s", process.summary())
     mission = None
     if args.mission:
         from onboard.interface.missionfile import load_mission_file
@@ -42,6 +48,7 @@ def run(args) -> int:
     service = Service(cfg, mavlink_url=args.mavlink_url, servo_url=args.servo_url, autostart=args.autostart,
                       mission=mission,
                       log_dir=args.log_dir, progress=lambda msg: print(f"[solver] {msg}", file=sys.stderr))
+    service.process = process
 
     def on_signal(signum, _frame):
         log.info("signal %d: stopping", signum)
@@ -52,7 +59,8 @@ def run(args) -> int:
         signal.signal(signal.SIGTERM, on_signal)
     try:
         service.open()
-        print(f"ringrotor-onboard: {cfg.vehicle_id} running ({service.describe()})", file=sys.stderr, flush=True)
+        print(f"ringrotor-onboard: {cfg.vehicle_id} running ({service.describe()}; {process.summary()})",
+              file=sys.stderr, flush=True)
         service.run(args.duration_s, exit_when_done=args.exit_when_done)
     finally:
         service.close()

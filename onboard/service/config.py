@@ -110,6 +110,15 @@ class MissionSection(_S):
     state_dropout_land_s: PosFloat = 1.0        # state estimate lost longer than this: land (shorter: hold)
 
 
+class ServiceSection(_S):
+    """The process (onboard/service/realtime.py): applied where the system permits; what was
+    granted is logged at start, in the status file and in ``check``."""
+
+    cpu_affinity: list[Annotated[int, msgspec.Meta(ge=0)]] | None = None   # CPUs to run on; None: any
+    sched_policy: Literal["other", "batch", "idle", "fifo", "rr"] = "other"
+    sched_priority: Annotated[int, msgspec.Meta(ge=0, le=99)] = 0          # 1-99 for fifo / rr
+
+
 class LogSection(_S):
     dir: str = "logs"
     enabled: bool = True
@@ -131,6 +140,7 @@ class ServiceConfig(_S):
     control: ControlSection = ControlSection()
     mission: MissionSection = MissionSection()
     log: LogSection = LogSection()
+    service: ServiceSection = ServiceSection()
     faults: FaultSection = FaultSection()
     limits: VehicleLimits = VehicleLimits()     # [limits], [geofence]: the ground station's keys and loader
     geofence: Geofence = Geofence()             #   (onboard.interface.missionfile.load_limits)
@@ -181,6 +191,11 @@ _EXECUTOR_DERIVED = {"servo": "set [control].servo_sigma_s / servo_max_rate_m_s 
 
 def _check_and_resolve(cfg: ServiceConfig, raw: dict, source: str) -> ServiceConfig:
     """Cross-section checks, then the derived facts written into their one place."""
+    svc = cfg.service
+    if (svc.sched_policy in ("fifo", "rr")) != (svc.sched_priority > 0):
+        raise ConfigError(f"{source}: service.sched_priority must be 1-99 with sched_policy fifo/rr and 0 otherwise")
+    if svc.cpu_affinity is not None and not svc.cpu_affinity:
+        raise ConfigError(f"{source}: service.cpu_affinity must name at least one CPU (or be left out)")
     if not 0.0 <= cfg.mission.low_battery_frac < 1.0:
         raise ConfigError(f"{source}: mission.low_battery_frac must be in [0, 1)")
     ctl = cfg.control

@@ -62,6 +62,7 @@ class Service:
         self.mocap = None
         self.loop = None
         self.executor = None
+        self.process = None            # onboard.service.realtime.ProcessSettings (set by the CLI)
         self._closed = False
 
     # ---------------------------------------------------------------- open
@@ -353,6 +354,8 @@ class Service:
                           "std": float(np.std(st.period_ms.values())) if len(st.period_ms) else None},
             "latency_ms": {"median": pct(st.latency_ms, 50), "p99": pct(st.latency_ms, 99)},
             "events": [{"t_s": t, "kind": k, "message": m} for t, k, m in loop.events],
+            "process": self.process.to_dict() if self.process is not None else None,
+            "gc_collections": st.gc_collections,
             "mission": self.executor.status().state.value if self.executor else None,
             "mocap": self.mocap.stats() if self.mocap is not None else None,
             "flightlog": str(self.flightlog.path) if self.flightlog is not None and hasattr(self.flightlog, "path") else None,

@@ -59,6 +59,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="simulated servo board (default auto: simavr where built)")
     p.add_argument("--sample-s", type=positive_float, default=0.5, help="CPU/memory sampling period (default 0.5 s)")
     p.add_argument("--out", type=Path, default=None, help="JSON path (default results/bench_hil.json)")
+    add_pin_arguments(p)
+    p.add_argument("--also-unpinned", action="store_true",
+                   help="fly a second time unpinned and report it under 'unpinned'")
+
+
+def add_pin_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-pin", action="store_true",
+                   help="do not pin the onboard service to its own core (default: pinned, as on the Jetson)")
 
 
 # ------------------------------------------------------------------------ shared machinery
@@ -72,18 +80,63 @@ def ensure_solver(say: Callable[[str], None] = lambda m: None, timeout_s: float 
         raise RingRotorError(f"build-solver failed: {proc.stderr.strip()[-500:]}")
 
 
-def start_rig(workdir: Path, servo_board: str) -> HilRig:
-    """The rig as both benches fly it: NMPC, Zenoh, a big sim battery. Started; close() it."""
+def pin_split() -> tuple[list[int], list[int]] | None:
+    """(onboard CPUs, everything else's CPUs): the onboard service alone on the last core, the sim,
+    its servo board and the bench on the others, as on the Jetson where the service runs alone.
+    None on a single-core machine."""
+    cpus = sorted(os.sched_getaffinity(0))
+    return ([cpus[-1]], cpus[:-1]) if len(cpus) >= 2 else None
+
+
+def pin_threads(proc, cpus: list[int], children: bool = True) -> int:
+    """Every thread of ``proc`` (a psutil.Process), and of its children, on ``cpus`` (threads made
+    later inherit it); the number of threads pinned."""
+    import psutil
+
+    n = 0
+    try:
+        procs = [proc, *(proc.children(recursive=True) if children else [])]
+    except psutil.Error:
+        return 0
+    for p in procs:
+        try:
+            threads = p.threads()
+        except psutil.Error:
+            continue
+        for th in threads:
+            try:
+                os.sched_setaffinity(th.id, cpus)
+                n += 1
+            except OSError:
+                pass      # the thread ended meanwhile
+    return n
+
+
+def start_rig(workdir: Path, servo_board: str, pinned: bool = False) -> tuple[HilRig, dict]:
+    """The rig as both benches fly it: NMPC, Zenoh, a big sim battery. Started; close() it.
+    ``pinned``: the onboard service on its own core (its ``[service] cpu_affinity``), the sim,
+    the servo board and this bench on the others. Returns the rig and what was pinned."""
     if workdir.exists():
         shutil.rmtree(workdir)
+    split = pin_split() if pinned else None
+    service = {"service": {"cpu_affinity": split[0]}} if split else {}
     rig = HilRig(RigConfig(workdir=workdir, vehicle_id=VEHICLE_ID, servo_board=servo_board, controller="nmpc",
-                           sim={"battery": {"capacity_mah": BENCH_BATTERY_MAH}}))
+                           sim={"battery": {"capacity_mah": BENCH_BATTERY_MAH}}, service=service))
     try:
         rig.start()
     except BaseException:
         rig.close()
         raise
-    return rig
+    pin = {"pinned": False, "onboard_cpus": None, "others_cpus": None}
+    if split:
+        pin_threads(rig.sim.ps(), split[1])
+        pin_threads(this_process(), split[1], children=False)   # the rig's processes are our children
+        try:
+            onboard_cpus = sorted(rig.service.ps().cpu_affinity())
+        except Exception:  # noqa: BLE001 - psutil races with exiting processes
+            onboard_cpus = None
+        pin = {"pinned": onboard_cpus == split[0], "onboard_cpus": onboard_cpus, "others_cpus": split[1]}
+    return rig, pin
 
 
 def board_kind(rig: HilRig) -> str:
@@ -295,14 +348,25 @@ def column(rows: list[dict], name: str) -> np.ndarray:
     return np.array([np.nan if r.get(name) is None else r[name] for r in rows], dtype=float)
 
 
+def read_topics(logs: list[Path], wanted) -> dict[str, list[dict]]:
+    """The messages of some topics over every part of a (rotated) flight log, in order."""
+    out: dict[str, list[dict]] = {t: [] for t in wanted}
+    for path in logs:
+        for t, read in read_flight_log(path, wanted).topics.items():
+            out.setdefault(t, []).extend(read.messages)
+    return out
+
+
 def loop_figures(solver: list[dict]) -> dict:
-    """Period, jitter, step, solve and latency distributions of /solver rows (ms)."""
+    """Period, jitter, step, solve and latency distributions of /solver rows (ms); a step on the
+    predicted state (no new state in time) has no latency and is counted apart."""
     period = column(solver, "period_ms")
     period = period[np.isfinite(period)]
     dev = np.abs(period - PERIOD_MS)
     misses = column(solver, "deadline_misses")
     return {
         "steps": len(solver),
+        "predicted_steps": int(sum(bool(r.get("predicted")) for r in solver)),
         "period_ms": {**distribution(period), "std": float(np.std(period)) if period.size else None},
         "jitter_abs_ms": {**distribution(dev), "std": float(np.std(dev)) if dev.size else None},
         "deadline_misses": int(np.nanmax(misses) - np.nanmin(misses)) if misses.size else 0,
@@ -385,6 +449,7 @@ class RigSession:
     counters, the final sim and service status, the flight log's topics and the sim's truth."""
 
     kind: str
+    pin: dict
     sampler: ProcessSampler
     links: dict
     sim_status: dict
@@ -394,15 +459,17 @@ class RigSession:
     truth: object
 
 
-def fly_on_rig(bench: str, args, fly: Callable, topics: tuple[str, ...], start_frac: float = 0.05) -> RigSession:
-    """Solver cache, rig (sim vehicle + onboard service), operator and process sampler; then
-    ``fly(operator, rig, update)``, landing, teardown, and the flight log's ``topics``."""
-    workdir = results_dir(f"bench_{bench}")
+def fly_on_rig(bench: str, args, fly: Callable, topics: tuple[str, ...], start_frac: float = 0.05,
+               pinned: bool = True) -> RigSession:
+    """Solver cache, rig (sim vehicle + onboard service; ``pinned``: the service on a core of its
+    own), operator and process sampler; then ``fly(operator, rig, update)``, landing, teardown,
+    and the flight log's ``topics`` (every part of a rotated log)."""
+    workdir = results_dir(f"bench_{bench}" if pinned else f"bench_{bench}_unpinned")
     with progress(f"bench {bench}", total=1.0) as update:
         update(0.0, f"bench {bench}: NMPC solver cache")
         ensure_solver()
         update(start_frac / 2, f"bench {bench}: starting the sim vehicle and the onboard service")
-        rig = start_rig(workdir, args.servo_board)
+        rig, pin = start_rig(workdir, args.servo_board, pinned)
         try:
             with Operator(rig.zenoh_endpoint) as op:
                 sampler = ProcessSampler({"sim": rig.sim.ps(), "onboard": rig.service.ps(), "bench": this_process()},
@@ -419,12 +486,12 @@ def fly_on_rig(bench: str, args, fly: Callable, topics: tuple[str, ...], start_f
             logs = rig.flight_logs()
         finally:
             rig.close()
-        read = {t: rows.messages for t, rows in read_flight_log(logs[-1], topics).topics.items()}
+        read = read_topics(logs, topics)
         update(1.0, f"bench {bench}: done")
-    return RigSession(kind, sampler, links, sim_status, status, logs, read, rig.truth())
+    return RigSession(kind, pin, sampler, links, sim_status, status, logs, read, rig.truth())
 
 
-def measure_flight(args) -> dict:
+def measure_flight(args, pinned: bool = True) -> dict:
     mission, estimate_s = flight_mission(args.duration_s)
     load_before = os.getloadavg()
     flown: dict = {}
@@ -433,7 +500,7 @@ def measure_flight(args) -> dict:
         update(0.05, f"bench hil: flying {mission.mission_id} (~{estimate_s:.0f} s)")
         flown["outcome"], flown["message"] = op.fly(mission, 2 * estimate_s + 60.0, lambda f: update(0.05 + 0.9 * f))
 
-    run = fly_on_rig("hil", args, fly, ("/solver", "/commands", "/links", "/state", "/reference"))
+    run = fly_on_rig("hil", args, fly, ("/solver", "/commands", "/links", "/state", "/reference"), pinned=pinned)
     outcome, message = flown["outcome"], flown["message"]
     kind, sampler, links, sim_status, status, logs, topics, truth = (
         run.kind, run.sampler, run.links, run.sim_status, run.status, run.logs, run.topics, run.truth)
@@ -443,13 +510,15 @@ def measure_flight(args) -> dict:
         "bench": "hil", "duration_s_requested": args.duration_s, "flight_s": round(t1 - t0, 2),
         "mission": {"id": mission.mission_id, "description": mission.description, "estimate_s": round(estimate_s, 1),
                     "outcome": outcome, "message": message},
-        "servo_board": kind, "controller": "nmpc",
+        "servo_board": kind, "controller": "nmpc", **run.pin,
         "loop": loop_figures(_in(topics["/solver"], t0, t1)),
         "sim_state_age_ms": {"estimator_latency": 1e3 * EstimateCfg().latency_s,   # configured, constant
                              "delay_above_running_min": distribution(1e3 * above_running_min(delay_s, 20))},
         "tracking_error_m": truth_tracking(truth, _in(topics["/reference"], t0, t1)),
         "estimate_error_m": _tracking(_in(topics["/state"], t0, t1), _in(topics["/reference"], t0, t1)),
-        "service": {k: status.get(k) for k in ("steps", "deadline_misses", "fallback_steps", "state_dropouts")},
+        "service": {k: status.get(k) for k in ("steps", "deadline_misses", "fallback_steps", "state_dropouts",
+                                              "predicted_steps", "late_commands", "command_gaps", "dropped",
+                                              "process")},
         "processes": sampler.summary(t0, t1),
         "links": links,
         "sim": {"overruns": sim_status["loop"]["overruns"], "max_lateness_ms": sim_status["loop"]["max_lateness_ms"],
@@ -497,12 +566,15 @@ def plot(samples: dict, path: Path) -> Path:
 def _table(r: dict) -> None:
     lp = r["loop"]
     rows = [
-        ["flight", f"{r['flight_s']:.1f} s, {r['mission']['outcome']}, board {r['servo_board']}"],
+        ["flight", f"{r['flight_s']:.1f} s, {r['mission']['outcome']}, board {r['servo_board']}, "
+                   f"{'pinned: onboard on CPU ' + str(r['onboard_cpus']) if r['pinned'] else 'not pinned'}"],
         ["period median / p99 / max", f"{lp['period_ms']['median']:.3f} / {lp['period_ms']['p99']:.3f} / "
                                       f"{lp['period_ms']['max']:.3f} ms (std {lp['period_ms']['std']:.3f})"],
         ["|period - 10 ms| p99 / max", f"{lp['jitter_abs_ms']['p99']:.3f} / {lp['jitter_abs_ms']['max']:.3f} ms "
                                        f"(std {lp['jitter_abs_ms']['std']:.3f})"],
-        ["deadline misses", f"{lp['deadline_misses']} of {lp['steps']} steps"],
+        ["deadline misses", f"{lp['deadline_misses']} of {lp['steps']} steps "
+                            f"({100 * lp['deadline_misses'] / max(1, lp['steps']):.3f} %)"],
+        ["predicted steps", f"{lp['predicted_steps']} (no new state within the deadline)"],
         ["step median / p99", f"{lp['step_ms']['median']:.3f} / {lp['step_ms']['p99']:.3f} ms"],
         ["NMPC solve median / p99", f"{lp['solve_ms']['median']:.3f} / {lp['solve_ms']['p99']:.3f} ms"],
         ["latency median / p99", f"{lp['latency_ms']['median']:.3f} / {lp['latency_ms']['p99']:.3f} ms "
@@ -554,8 +626,13 @@ def report(result: dict, out: Path, args, table: Callable[[dict], None]) -> None
 
 
 def run(args) -> int:
-    result = measure_flight(args)
+    result = measure_flight(args, pinned=not args.no_pin)
     samples = result.pop("_samples")
+    if args.also_unpinned and not args.no_pin:
+        other = measure_flight(args, pinned=False)
+        other.pop("_samples")
+        result["unpinned"] = {k: other[k] for k in ("pinned", "flight_s", "mission", "servo_board", "loop",
+                                                    "tracking_error_m", "service", "sim", "machine")}
     out = args.out or results_dir() / "bench_hil.json"
     result["png"] = str(plot(samples, out.with_suffix(".png")))
     result["warnings"] = warnings(result)

@@ -29,7 +29,7 @@ from onboard.interface.missionfile import load_mission_file
 from onboard.interface.validation import check_mission
 from sim.bench.common import print_table, results_dir
 from sim.bench.hil import (
-    Operator, column, fly_on_rig, loop_figures, process_rows, report, wait_disarmed, warnings,
+    Operator, add_pin_arguments, column, fly_on_rig, loop_figures, process_rows, report, wait_disarmed, warnings,
 )
 from sim.hil import REPO_ROOT
 
@@ -46,6 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sample-s", type=positive_float, default=5.0, help="CPU/memory sampling period (default 5 s)")
     p.add_argument("--servo-board", choices=("auto", "simavr", "shared-lib"), default="auto")
     p.add_argument("--out", type=Path, default=None, help="JSON path (default results/bench_soak.json)")
+    add_pin_arguments(p)
 
 
 def _fly_missions(op: Operator, rig, mission, minutes: float, estimate_s: float, update) -> list[dict]:
@@ -86,12 +87,15 @@ def _every(rows: list[dict], n: int) -> list[dict]:
     return rows[::step] + ([rows[-1]] if (len(rows) - 1) % step else [])
 
 
-def _rss_slope(t: np.ndarray, rss: np.ndarray) -> float | None:
-    """MB per hour over the second half (after warm-up), None with too few samples."""
-    half = t >= t[0] + (t[-1] - t[0]) / 2
-    if half.sum() < 3:
+def _rss_slope(t: np.ndarray, rss: np.ndarray, last_s: float | None = None) -> float | None:
+    """MB per hour (a line fit) over the last ``last_s`` seconds, or the second half (after
+    warm-up) when None or longer than the run; None with too few samples."""
+    span = t[-1] - t[0]
+    window = span / 2 if last_s is None or last_s >= span else last_s
+    sel = t >= t[-1] - window
+    if sel.sum() < 3:
         return None
-    return float(np.polyfit(t[half] / 3600.0, rss[half], 1)[0])
+    return float(np.polyfit(t[sel] / 3600.0, rss[sel], 1)[0])
 
 
 def measure_soak(args) -> dict:
@@ -105,7 +109,7 @@ def measure_soak(args) -> dict:
         flown["flights"] = _fly_missions(op, rig, mission, args.minutes, estimate_s, update)
         flown["t_end"] = time.monotonic()
 
-    run = fly_on_rig("soak", args, fly, ("/solver", "/links", "/events"), start_frac=0.02)
+    run = fly_on_rig("soak", args, fly, ("/solver", "/links", "/events"), start_frac=0.02, pinned=not args.no_pin)
     t_start, t_end, flights = flown["t_start"], flown["t_end"], flown["flights"]
     kind, sampler, links, sim_status, status, logs, topics = (
         run.kind, run.sampler, run.links, run.sim_status, run.status, run.logs, run.topics)
@@ -115,6 +119,7 @@ def measure_soak(args) -> dict:
     for name, s in processes.items():
         s["rss_growth_mb"] = s["rss_mb_last"] - s["rss_mb_first"]
         s["rss_slope_mb_per_h"] = _rss_slope(series[name]["t_s"], series[name]["rss_mb"])
+        s["rss_slope_last_30min_mb_per_h"] = _rss_slope(series[name]["t_s"], series[name]["rss_mb"], 1800.0)
     misses_t = column(solver, "t_s")
     misses = column(solver, "deadline_misses")
     servo_reconnects = [r["servo"]["link"]["reconnects"] for r in link_rows if "servo" in r]
@@ -123,11 +128,12 @@ def measure_soak(args) -> dict:
     events = Counter(e["kind"] for e in topics["/events"])
     return {
         "bench": "soak", "minutes_requested": args.minutes, "duration_s": round(t_end - t_start, 1),
-        "mission_file": str(args.mission), "mission_estimate_s": round(estimate_s, 1), "servo_board": kind,
+        "mission_file": str(args.mission), "mission_estimate_s": round(estimate_s, 1), "servo_board": kind, **run.pin,
         "missions": {"sent": len(flights), **{k: outcomes.get(k, 0) for k in
                      ("completed", "failed", "aborted", "rejected", "timeout", "not_delivered", "not_ready")},
                      "list": [{**f, "t_start_s": round(f["t_start_s"] - t_start, 2)} for f in flights]},
         "deadline_misses": {"total": status.get("deadline_misses"), "steps": status.get("steps"),
+                            "percent": 100 * (status.get("deadline_misses") or 0) / max(1, status.get("steps") or 0),
                             "per_hour": (status.get("deadline_misses") or 0) / max(1e-9, (t_end - t_start) / 3600)},
         "loop": loop_figures(solver),
         "links": links,
@@ -156,7 +162,7 @@ def measure_soak(args) -> dict:
                    for name, s in series.items()},
         "deadline_miss_series": _every([{"t_s": round(float(t) - t_start, 1), "total": int(m)}
                                         for t, m in zip(misses_t[::100], misses[::100]) if t >= t_start], 400),
-        "flight_log": str(logs[-1]),
+        "flight_log": str(logs[-1]), "flight_log_parts": [str(p) for p in logs],
     }
 
 
@@ -211,9 +217,11 @@ def _table(r: dict) -> None:
     ]
     print_table(["metric", "value"], rows, title="HIL soak")
     print()
-    proc = [[*row, r["processes"][row[0]]["rss_growth_mb"], r["processes"][row[0]]["rss_slope_mb_per_h"]]
+    proc = [[*row, r["processes"][row[0]]["rss_growth_mb"], r["processes"][row[0]]["rss_slope_mb_per_h"],
+             r["processes"][row[0]]["rss_slope_last_30min_mb_per_h"]]
             for row in process_rows(r["processes"])]
-    print_table(["process", "CPU mean %", "CPU max %", "RSS mean MB", "RSS max MB", "RSS growth MB", "MB/h (2nd half)"],
+    print_table(["process", "CPU mean %", "CPU max %", "RSS mean MB", "RSS max MB", "RSS growth MB", "MB/h (2nd half)",
+                 "MB/h (last 30 min)"],
                 proc, title="processes (% of one core)")
 
 

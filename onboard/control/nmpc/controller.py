@@ -56,6 +56,7 @@ class NmpcController:
 
     def reset(self) -> None:
         self._initialised = False
+        self._t_prev_s: float | None = None
         self._degraded_steps = 0
         self.status = ControllerStatus.OK
         if self.observer is not None:
@@ -73,6 +74,10 @@ class NmpcController:
     def step(self, t_s: float, state: np.ndarray, ref: ReferenceWindow, stage_params: np.ndarray) -> ControlOutput:
         pb, sol = self.problem, self.solver
         self._check(ref, stage_params)
+        # The warm start moves by the time that really elapsed since the last step (steps follow
+        # the state stream, not a fixed clock); the observer integrates over the same interval.
+        dt_meas = None if self._t_prev_s is None else t_s - self._t_prev_s
+        self._t_prev_s = float(t_s)
         x0 = np.array(state, dtype=float)
         if not self._initialised:
             self._warm_start(x0, ref)
@@ -86,12 +91,12 @@ class NmpcController:
         u_ref = ref.thrusts_n[:pb.N]
         obs = self.observer
         if obs is not None:
-            obs.update(state, stage_params[0])
+            obs.update(state, stage_params[0], dt_meas)
             stage_params = add_estimate(stage_params, obs.force_enu_n, obs.torque_flu_nm)
             x_ref[:, 6:10], u_ref = correct_reference(stage_params, ref.quat_wxyz, u_ref, obs.force_enu_n,
                                                       obs.torque_flu_nm, self.vehicle.spin_ccw,
                                                       self._u_lo, self._u_hi)
-        pb.pack_params(sol.params, x0, stage_params, x_ref, u_ref)
+        pb.pack_params(sol.params, x0, stage_params, x_ref, u_ref, dt_meas)
 
         ok = sol.solve()
         if self._inject_remaining > 0:

@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import math
 
+import casadi as ca
 import numpy as np
 
 from onboard.control.trajectories.flatness import allocation_matrices, inertia_matrices
 from onboard.model import layout
 from onboard.model.allocation import spin_signs
-from onboard.model.dynamics import DEFAULT_SPIN_CCW, rk4_step_function
+from onboard.model.dynamics import DEFAULT_SPIN_CCW, rk4_expr
 
 
 class DisturbanceObserver:
@@ -32,17 +33,33 @@ class DisturbanceObserver:
     def __init__(self, control_period_s: float, motor_time_constant_s: float, force_time_constant_s: float = 0.2,
                  torque_time_constant_s: float = 0.2, max_force_n: float = 5.0, max_torque_nm: float = 0.3,
                  spin_ccw=DEFAULT_SPIN_CCW):
-        self.dt_s = float(control_period_s)
-        self._predict = rk4_step_function(self.dt_s, 1, tuple(spin_ccw))
-        # Mean over one period of a first-order lag starting at u_eff and driven to u_cmd.
-        lag = math.exp(-self.dt_s / motor_time_constant_s) if motor_time_constant_s > 0 else 0.0
-        self._lag_end = 1.0 - lag
-        self._lag_mean = 1.0 - (motor_time_constant_s / self.dt_s) * (1.0 - lag) if motor_time_constant_s > 0 else 1.0
-        self._alpha_f = 1.0 - math.exp(-self.dt_s / force_time_constant_s)
-        self._alpha_t = 1.0 - math.exp(-self.dt_s / torque_time_constant_s)
+        self.dt_s = float(control_period_s)        # the nominal step interval (used when none is measured)
+        self.motor_time_constant_s = float(motor_time_constant_s)
+        self.force_time_constant_s = float(force_time_constant_s)
+        self.torque_time_constant_s = float(torque_time_constant_s)
         self.max_force_n = float(max_force_n)
         self.max_torque_nm = float(max_torque_nm)
+        # One RK4 step with its length as an input, evaluated through a zero-copy buffer.
+        x = ca.SX.sym("x", layout.N_STATES)
+        u = ca.SX.sym("u", layout.N_INPUTS)
+        p = ca.SX.sym("p", layout.N_PARAMS)
+        h = ca.SX.sym("h")
+        self._fn = ca.Function("dob_rk4", [x, u, p, h], [rk4_expr(x, u, p, h, 1, True, tuple(spin_ccw))])
+        self._x, self._u = np.zeros(layout.N_STATES), np.zeros(layout.N_INPUTS)
+        self._p, self._h, self._out = np.zeros(layout.N_PARAMS), np.zeros(1), np.zeros(layout.N_STATES)
+        self._buf, self._eval = self._fn.buffer()
+        for i, arr in enumerate((self._x, self._u, self._p, self._h)):
+            self._buf.set_arg(i, memoryview(arr))
+        self._buf.set_res(0, memoryview(self._out))
         self.reset()
+
+    def _factors(self, dt_s: float) -> tuple[float, float, float, float]:
+        """(lag_end, lag_mean, alpha_f, alpha_t) for one interval of ``dt_s``."""
+        tau = self.motor_time_constant_s
+        lag = math.exp(-dt_s / tau) if tau > 0 else 0.0
+        lag_mean = 1.0 - (tau / dt_s) * (1.0 - lag) if tau > 0 else 1.0
+        return (1.0 - lag, lag_mean, 1.0 - math.exp(-dt_s / self.force_time_constant_s),
+                1.0 - math.exp(-dt_s / self.torque_time_constant_s))
 
     @classmethod
     def from_config(cls, config, vehicle) -> "DisturbanceObserver":
@@ -58,23 +75,31 @@ class DisturbanceObserver:
         self._pending: tuple[np.ndarray, np.ndarray] | None = None
         self._u_eff: np.ndarray | None = None
 
-    def update(self, state: np.ndarray, params_row: np.ndarray) -> None:
-        """A new measurement; ``params_row`` is the model now (stage 0, without the estimate)."""
+    def update(self, state: np.ndarray, params_row: np.ndarray, dt_s: float | None = None) -> None:
+        """A new measurement ``dt_s`` after the previous one (default: the nominal period; the
+        service's loop steps on the state stream, so the interval varies); ``params_row`` is the
+        model now (stage 0, without the estimate)."""
         if not (np.all(np.isfinite(state)) and np.all(np.isfinite(params_row))):
             self._prev = self._pending = None     # skip it; restart from the next good one
             return
-        if self._prev is not None:
+        dt = self.dt_s if dt_s is None or not math.isfinite(dt_s) else float(dt_s)
+        if self._prev is not None and dt > 1e-4:
             x_prev, p_prev, u_cmd = self._prev
-            u_mean = self._u_eff + self._lag_mean * (u_cmd - self._u_eff)
-            self._u_eff = self._u_eff + self._lag_end * (u_cmd - self._u_eff)
-            x_pred = np.asarray(self._predict(x_prev, u_mean, p_prev)).ravel()
+            lag_end, lag_mean, alpha_f, alpha_t = self._factors(dt)
+            u_mean = self._u_eff + lag_mean * (u_cmd - self._u_eff)
+            self._u_eff = self._u_eff + lag_end * (u_cmd - self._u_eff)
+            np.copyto(self._x, x_prev)
+            np.copyto(self._u, u_mean)
+            np.copyto(self._p, p_prev)
+            self._h[0] = dt
+            self._eval()
+            x_pred = self._out
             mass = p_prev[0]
             inertia = inertia_matrices(p_prev[None, :])[0]
-            force = mass * (state[3:6] - x_pred[3:6]) / self.dt_s
-            torque = inertia @ (state[10:13] - x_pred[10:13]) / self.dt_s
-            self.force_enu_n = _clip_norm(self.force_enu_n + self._alpha_f * (force - self.force_enu_n),
-                                          self.max_force_n)
-            self.torque_flu_nm = _clip_norm(self.torque_flu_nm + self._alpha_t * (torque - self.torque_flu_nm),
+            force = mass * (state[3:6] - x_pred[3:6]) / dt
+            torque = inertia @ (state[10:13] - x_pred[10:13]) / dt
+            self.force_enu_n = _clip_norm(self.force_enu_n + alpha_f * (force - self.force_enu_n), self.max_force_n)
+            self.torque_flu_nm = _clip_norm(self.torque_flu_nm + alpha_t * (torque - self.torque_flu_nm),
                                             self.max_torque_nm)
         self._pending = (np.array(state, dtype=float), np.array(params_row, dtype=float))
 

@@ -10,11 +10,12 @@ residual is the vector part of the error quaternion: its squared norm is sin²(�
 q and −q, so the cost is sign-invariant (eq. 12) and the residual is linear in q for a fixed q_ref.
 
 Decision vector w = [x_0 u_0 x_1 u_1 … x_{N−1} u_{N−1} x_N] (hpipm's stage order). One flat
-parameter vector P = [x̂_0 | stage params (N+1)×N_PARAMS | x_ref (N+1)×13 | u_ref N×4] carries
-everything that changes from step to step.
+parameter vector P = [x̂_0 | stage params (N+1)×N_PARAMS | x_ref (N+1)×13 | u_ref N×4 | shift]
+carries everything that changes from step to step; ``shift`` is the measured time since the
+previous step over dt_s (the warm start moves by what really elapsed, not a nominal period).
 
 :meth:`NmpcProblem.rti_function` builds the Gauss-Newton linearisation of one real-time
-iteration: from the previous solution (shifted by one control period) and P it returns the QP
+iteration: from the previous solution (shifted by the measured step interval) and P it returns the QP
 in the step Δw: H, g, A, b (A Δw = b), lbx, ubx.
 """
 from __future__ import annotations
@@ -54,7 +55,8 @@ class NmpcProblem:
         self.off_params = NX
         self.off_xref = self.off_params + (self.N + 1) * NPAR
         self.off_uref = self.off_xref + (self.N + 1) * NX
-        self.n_p = self.off_uref + self.N * NU
+        self.off_shift = self.off_uref + self.N * NU
+        self.n_p = self.off_shift + 1
 
     # ------------------------------------------------------------- index maps
     def x_slice(self, k: int) -> slice:
@@ -80,12 +82,16 @@ class NmpcProblem:
         return w
 
     def pack_params(self, out: np.ndarray, x0: np.ndarray, stage_params: np.ndarray,
-                    x_ref: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
-        """Write P into ``out`` (preallocated, length n_p) without allocating."""
+                    x_ref: np.ndarray, u_ref: np.ndarray, shift_s: float | None = None) -> np.ndarray:
+        """Write P into ``out`` (preallocated, length n_p) without allocating. ``shift_s``: how
+        far to move the previous solution (the measured time since the last step; default the
+        control period), at most one shooting interval."""
         out[:NX] = x0
         out[self.off_params:self.off_xref] = stage_params.reshape(-1)
         out[self.off_xref:self.off_uref] = x_ref.reshape(-1)
-        out[self.off_uref:] = u_ref.reshape(-1)
+        out[self.off_uref:self.off_shift] = u_ref.reshape(-1)
+        shift = self.config.control_period_s if shift_s is None else shift_s
+        out[self.off_shift] = min(max(shift / self.config.dt_s, 0.0), 1.0)
         return out
 
     @property
@@ -95,9 +101,9 @@ class NmpcProblem:
         return {"N": n, "nx": [NX] * (n + 1), "nu": [NU] * n + [0], "ng": [0] * (n + 1)}
 
     # --------------------------------------------------------------- symbolic
-    def _shifted(self, w_prev):
-        """The previous solution moved forward by one control period (linear interpolation)."""
-        a = self.config.control_period_s / self.config.dt_s
+    def _shifted(self, w_prev, a):
+        """The previous solution moved forward by the fraction ``a`` of a shooting interval (the
+        time since the previous step / dt_s; linear interpolation)."""
         xs = [w_prev[self.x_slice(k)] for k in range(self.N + 1)]
         us = [w_prev[self.u_slice(k)] for k in range(self.N)]
         xs = [(1 - a) * xs[k] + a * xs[k + 1] for k in range(self.N)] + [xs[self.N]]
@@ -128,7 +134,7 @@ class NmpcProblem:
         stage = self.stage_function()
         w_prev = ca.SX.sym("w_prev", self.nw)
         p_all = ca.SX.sym("P", self.n_p)
-        w = self._shifted(w_prev)               # the linearisation point
+        w = self._shifted(w_prev, p_all[self.off_shift])   # the linearisation point
         x0_hat = p_all[:NX]
         stage_p = [p_all[self.off_params + k * NPAR:self.off_params + (k + 1) * NPAR] for k in range(n + 1)]
         x_ref = [p_all[self.off_xref + k * NX:self.off_xref + (k + 1) * NX] for k in range(n + 1)]
