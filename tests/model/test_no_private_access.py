@@ -7,8 +7,8 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-# Owned by the loop's restructuring (issue 12): the runtime builds its snapshot through the loop.
-PENDING = {("onboard/service/runtime.py", "loop._snapshot")}
+# Known exceptions (none: the runtime builds its snapshot through the loop's public vehicle_snapshot).
+PENDING: set[tuple[str, str]] = set()
 
 
 def private_accesses(source: str, rel: str) -> list[tuple[str, str]]:

@@ -14,6 +14,7 @@ from onboard.control.nmpc.problem import NmpcProblem
 from onboard.errors import ConfigError
 from onboard.missions.planning import SizeSchedule
 from onboard.model import VehicleModel
+from onboard.model.layout import N_PARAMS
 from onboard.servo.model import SERVO_MODEL
 from onboard.service.config import load_service_config, service_config_from_dict
 from onboard.service.runtime import stage_param_provider
@@ -92,3 +93,18 @@ def test_that_servo_sigma_changes_the_planner_the_contact_detector_and_the_nmpc_
     unlimited = cfg(control={"servo_max_rate_m_s": None})
     assert stage_param_provider(unlimited, MODEL).servo_max_rate_m_s is None
     assert unlimited.executor.servo.max_rate_m_s == float("inf")
+
+
+def test_that_the_nmpc_warm_start_shifts_by_the_measured_interval_passed_in_its_parameters():
+    c = cfg(nmpc={"horizon_steps": 10})
+    problem = NmpcProblem(c.nmpc, MODEL.spin_ccw)
+    w = np.zeros(problem.nw)
+    for k in range(problem.N + 1):
+        w[problem.x_slice(k)] = k
+    params = np.zeros(problem.n_p)
+    problem.pack_params(params, np.zeros(13), np.zeros((problem.N + 1, N_PARAMS)), np.zeros((problem.N + 1, 13)),
+                        np.zeros((problem.N, 4)), shift_s=0.013)       # a step 13 ms after the last
+    a = ca.SX.sym("a")
+    shift = ca.Function("s", [a], [problem._shifted(ca.DM(w), a)])
+    shifted = np.asarray(shift(params[problem.off_shift])).ravel()
+    assert shifted[problem.x_slice(3)] == pytest.approx(np.full(13, 3 + 0.013 / c.nmpc.dt_s))

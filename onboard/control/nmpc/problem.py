@@ -101,9 +101,12 @@ class NmpcProblem:
         return {"N": n, "nx": [NX] * (n + 1), "nu": [NU] * n + [0], "ng": [0] * (n + 1)}
 
     # --------------------------------------------------------------- symbolic
-    def _shifted(self, w_prev, a):
+    def _shifted(self, w_prev, a=None):
         """The previous solution moved forward by the fraction ``a`` of a shooting interval (the
-        time since the previous step / dt_s; linear interpolation)."""
+        time since the previous step / dt_s, a parameter of the compiled function; default: one
+        control period); linear interpolation."""
+        if a is None:
+            a = self.config.control_period_s / self.config.dt_s
         xs = [w_prev[self.x_slice(k)] for k in range(self.N + 1)]
         us = [w_prev[self.u_slice(k)] for k in range(self.N)]
         xs = [(1 - a) * xs[k] + a * xs[k + 1] for k in range(self.N)] + [xs[self.N]]
