@@ -159,6 +159,7 @@ class TelemetrySample:
     snapshot: VehicleSnapshot     # of the step
     output: ControlOutput
     controller: str               # the active one
+    reference: object = None      # the step's ReferenceWindow
 
 
 @dataclass

@@ -211,8 +211,9 @@ class Rig:
         main = controller(model, self.clock) if controller else make_controller("lqr", model)
         stack = ControlStack(model=model, controller=main, fallback=make_controller("pid", model, as_fallback=True),
                              stage_params=StageParamProvider(model), executor=self.executor)
+        self.telemetry = []
         ports = LoopPorts(autopilot=self.ap, flightlog=self, events=lambda k, m, d: self.events.append((k, m)),
-                          commander=inline_commander)
+                          telemetry=self.telemetry.append, commander=inline_commander)
         self.loop = ControlLoop(LoopConfig(outbox_threads=False, **config), ports, stack, clock=self.clock)
 
     def log(self, topic, t_s, fields):       # the flight-log port
@@ -273,6 +274,11 @@ def test_that_a_mission_goes_idle_starting_flying_and_back_to_idle_when_it_lands
     assert gaps.max() <= rig.loop.config.deadline_s + 1e-9
     assert rig.loop.stats.deadline_misses == 0 and rig.loop.stats.predicted_steps == 0
     assert "/solver" in rig.logged and "/events" in rig.logged
+    # Telemetry at its rate (20 Hz of simulated time), each sample with the step's reference.
+    span_s = rig.ap.sent[-1][0] - rig.ap.sent[0][0]
+    assert len(rig.telemetry) == pytest.approx(span_s / rig.loop.config.telemetry_period_s, rel=0.05)
+    sample = rig.telemetry[-1]
+    assert sample.reference is not None and sample.controller == "lqr" and sample.snapshot.t_s <= rig.clock()
 
 
 def test_that_steps_run_on_the_states_clock_with_predicted_steps_and_misses_counted():
