@@ -112,6 +112,9 @@ class FakeAutopilot:
     def battery_remaining_frac(self):
         return self.battery
 
+    def crash_reason(self):
+        return None
+
     def arm(self, timeout_s):
         self.calls.append("arm")
         self.call_t["arm"] = self.clock.t
