@@ -81,9 +81,12 @@ def flight(tmp_path_factory):
                 assert view.alive(), view.output()
                 assert time.monotonic() < deadline, view.output()
                 time.sleep(0.05)
-            with HilRig(RigConfig(workdir=tmp / "a", vehicle_id="rr-a", servo_board="shared-lib", service=via)) as a, \
+            # estimate "truth" (+5 ms): the lag measured is the view's and the service's, not that of
+            # the vision-fusion chain (mocap -> service -> EV fusion), which the HIL benches measure
+            with HilRig(RigConfig(workdir=tmp / "a", vehicle_id="rr-a", servo_board="shared-lib", service=via,
+                                  estimate="truth")) as a, \
                     HilRig(RigConfig(workdir=tmp / "b", vehicle_id="rr-b", servo_board="shared-lib", service=via,
-                                     sim=fast_status)) as b:
+                                     sim=fast_status, estimate="truth")) as b:
                 threads = [threading.Thread(target=_client, args=(f"ws://127.0.0.1:{port}", got, stop), daemon=True),
                            threading.Thread(target=_sample_sim, args=(b, sim_samples, stop), daemon=True)]
                 for t in threads:
