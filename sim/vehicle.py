@@ -157,6 +157,9 @@ class SimVehicle(StartedInContext):
                                     set_size=self._set_size_normalised if self.board is None else None)
         self._wall0 = time.monotonic()
         self._now_s = 0.0
+        # (autopilot clock, sim time) of the last second of steps: maps a vision stamp onto sim time
+        self._clock_map = np.full((2, 1024), np.nan)
+        self._clock_i = 0
         self.server.clock = self.autopilot_clock_s
         if self.ev is not None:
             self.server.on_vision = self._on_vision
@@ -166,6 +169,19 @@ class SimVehicle(StartedInContext):
         answers and vision stamps are in it. The physics runs on sim time, which falls behind
         when the host is overloaded; vision samples are mapped onto sim time by their age."""
         return time.monotonic() - self._wall0
+
+    def _sim_time_at(self, t_autopilot_s: float) -> float:
+        """Sim time of an instant of the autopilot's clock (they drift apart when the host is slow)."""
+        i = self._clock_i
+        wall = np.roll(self._clock_map[0], -i)
+        sim = np.roll(self._clock_map[1], -i)
+        ok = np.isfinite(wall)
+        if not ok.any():
+            return self._now_s
+        wall, sim = wall[ok], sim[ok]
+        if t_autopilot_s >= wall[-1]:
+            return sim[-1] + (t_autopilot_s - wall[-1])
+        return float(np.interp(t_autopilot_s, wall, sim, left=sim[0] - (wall[0] - t_autopilot_s)))
 
     def _on_vision(self, sample) -> bool:
         import dataclasses
@@ -178,8 +194,7 @@ class SimVehicle(StartedInContext):
             return False
         self.ev.delay_s = fw.ev_delay_s()
         self.ev.fuse_height = fw.vision_aiding()["pos_z"]
-        age_s = self.autopilot_clock_s() - sample.t_meas_s
-        sample = dataclasses.replace(sample, t_rx_s=self._now_s, t_meas_s=self._now_s - age_s)
+        sample = dataclasses.replace(sample, t_rx_s=self._now_s, t_meas_s=self._sim_time_at(sample.t_meas_s))
         fused = self.ev.on_vision(sample)
         if fused and self.mocap is not None:
             self.metrics.vision_arrived(sample, self.mocap.captures)
@@ -256,6 +271,8 @@ class SimVehicle(StartedInContext):
         """One physics step: MAVLink in/out, autopilot, plant, world, battery."""
         now = self.steps * self.dt_s
         self._now_s = now
+        self._clock_map[:, self._clock_i] = (self.autopilot_clock_s(), now)
+        self._clock_i = (self._clock_i + 1) % self._clock_map.shape[1]
         truth = self.plant.state()
         dropout = self.faults.estimate_dropout(now)
         if self.ev is None:

@@ -466,6 +466,10 @@ class ControlLoop:
         if self.phase in (FlightPhase.KILLED, FlightPhase.STOPPED):
             return None
         if not fresh:
+            if self.phase is FlightPhase.LANDING and not self.autopilot.is_armed():
+                # the end of a failsafe landing needs no state (the mocap may still be lost)
+                self._event("landed", "the failsafe landing is over: disarmed")
+                self.phase = FlightPhase.IDLE
             self._on_dropout(now)
             return None
         if self._dropout_since is not None:

@@ -162,8 +162,11 @@ class MavlinkServer:
         for severity, text in events:
             for msg in self._statustexts(severity, text):
                 self._broadcast(msg, now)
-        if now >= self._next_heartbeat_s:
-            self._next_heartbeat_s = now + 1.0
+        # 1 Hz of the autopilot's own clock (wall time, as a flight controller's timer): an
+        # overloaded host slows the physics, not the heartbeat a ground station times out on
+        hb_now = self.clock() if self.clock is not None else now
+        if hb_now >= self._next_heartbeat_s:
+            self._next_heartbeat_s = hb_now + 1.0
             self._broadcast(self.heartbeat(), now)
         for link in self.links.values():
             for name, due in link.next_due_s.items():
@@ -376,7 +379,7 @@ class MavlinkServer:
         result = self.ap.request_mode(mode, snap.now_s, snap.est)
         if result is Result.ACCEPTED:
             self.ap.fw.copter_mode = copter
-            self._next_heartbeat_s = snap.now_s   # Copter::set_mode sends a HEARTBEAT at once
+            self._next_heartbeat_s = 0.0          # Copter::set_mode sends a HEARTBEAT at once
         return result
 
     # -------------------------------------------------------------- outgoing

@@ -17,7 +17,7 @@ from .conftest import REPO_ROOT, to_toml, wait_until
 
 pytestmark = pytest.mark.hil
 
-HOVER = [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 20.0}, {"type": "land"}]
+HOVER = [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 60.0}, {"type": "land"}]
 
 
 def _mission(tmp_path, name: str, steps: list[dict]) -> str:
@@ -30,7 +30,7 @@ def test_that_stopping_the_mocap_mid_flight_degrades_the_autopilot_estimate_and_
     from onboard.service.flightlog import read_flight_log
 
     cfg = RigConfig(workdir=tmp_path / "rig", zenoh=False, servo_board="shared-lib",
-                    mission=_mission(tmp_path, "hover", HOVER), exit_when_done=True, duration_s=90,
+                    mission=_mission(tmp_path, "hover", HOVER), exit_when_done=True, duration_s=180,
                     sim={"faults": [{"kind": "mocap_dropout", "start_s": 10.0, "duration_s": 1000.0}],
                          "estimate": {"ev": {"no_aid_timeout_s": 3.0}}, "offboard": {"hold_time_s": 2.0}})
     with HilRig(cfg) as rig:
@@ -38,13 +38,16 @@ def test_that_stopping_the_mocap_mid_flight_degrades_the_autopilot_estimate_and_
                             and s["pos_enu_m"][2] > 0.8 and s, 40, "the hover on the mocap-fed estimate")
         assert flying["estimate"]["aiding"] and flying["estimate"]["local_position_valid"]
         assert flying["t_s"] < 10.0, "the mocap fault started before the vehicle flew"
-        lost = wait_until(lambda: (s := rig.sim_status())["mode"] != "OFFBOARD" and s, 20,
+        # (generous wall-clock bounds: the sim's clock is what the fault follows, and it runs slower
+        # than real time on a loaded machine)
+        lost = wait_until(lambda: (s := rig.sim_status())["mode"] != "OFFBOARD" and s, 90,
                           "the service to stop streaming when the mocap is lost")
+        assert lost["t_s"] >= 10.0, "the vehicle left offboard before the mocap was lost"
         assert lost["mode"] in ("AUTO_LOITER", "AUTO_LAND") and not lost["estimate"]["aiding"]
-        invalid = wait_until(lambda: not (s := rig.sim_status())["estimate"]["local_position_valid"] and s, 15,
+        invalid = wait_until(lambda: not (s := rig.sim_status())["estimate"]["local_position_valid"] and s, 60,
                              "the autopilot's dead reckoning to time out")
-        final = wait_until(lambda: (s := rig.sim_status())["on_ground"] and not s["armed"] and s, 30, "landed")
-        rig.service.wait(30)
+        final = wait_until(lambda: (s := rig.sim_status())["on_ground"] and not s["armed"] and s, 90, "landed")
+        rig.service.wait(120)
         status = rig.service_status()
     assert not final["crashed"]
     assert final["mocap"]["frames_untracked"] > 100
