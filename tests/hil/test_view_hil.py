@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from sim.hil import REPO_ROOT, HilRig, Proc, RigConfig, free_port
+from sim.hil import HilRig, Proc, RigConfig, free_port
 
 pytestmark = pytest.mark.hil
 
