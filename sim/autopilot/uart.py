@@ -7,7 +7,7 @@ same signing policy, counters and injected faults as :class:`sim.autopilot.endpo
 - autopilot → onboard: every message goes into a bounded TX buffer (``tx_buffer_bytes``, like
   the autopilot's serial driver); a message that does not fit is dropped whole and counted
   (``tx_dropped_full``), as PX4's mavlink module does when the port's buffer is full. The sim
-  loop drains the buffer at baud/10 bytes per second of sim time into the pty, so each message
+  loop drains the buffer at baud/10 bytes per second into the pty, so each message
   waits its serialisation time and the queue ahead of it (``tx_latency_ms``: from send to its
   last byte on the wire, quantised to the physics step). The line never waits for the reader:
   bytes the pty cannot take (its 4 KB buffer is full: the reader is behind) are lost at the
@@ -16,9 +16,13 @@ same signing policy, counters and injected faults as :class:`sim.autopilot.endpo
 - onboard → autopilot: bytes are taken from the pty at baud/10 bytes per second; the rest waits
   in the pty (the sender's tty buffer, then its ``write`` blocks, as on a real UART).
 - The byte stream is parsed continuously (frames may span reads), unlike UDP datagrams.
+- Each direction is paced on its sender's clock: the autopilot's messages on sim time (the
+  autopilot's clock: its stream rates and the latency it would see), the onboard computer's on
+  the wall clock (it sends in real time). So a sim that falls behind real time on a loaded
+  machine neither starves the onboard side's line nor bunches its own messages.
 
-``load`` in the status: bytes moved over the last ``LOAD_WINDOW_S`` in % of what the baud rate
-carries, per direction. The pty path is published as a symlink (``link_path``) when given, so
+``load`` in the status: bytes moved over the last ``LOAD_WINDOW_S`` (of sim time) in % of what
+the baud rate carries, per direction, each on its sender's clock. The pty path is published as a symlink (``link_path``) when given, so
 the onboard service connects with a serial URL such as ``serial:/dev/ttyTHS1:921600``.
 """
 from __future__ import annotations
@@ -27,6 +31,7 @@ import collections
 import logging
 import os
 import termios
+import time
 import tty
 
 import numpy as np
@@ -65,7 +70,8 @@ class PtyEndpoint(UdpEndpoint):
         self._tx_queued = 0                         # bytes of the stream queued so far
         self._tx_budget = 0.0
         self._rx_budget = 0.0
-        self._last_s: float | None = None
+        self._last_rx_s: float | None = None      # wall clock (the onboard side's)
+        self._last_tx_s: float | None = None      # sim time (the autopilot's)
         self.tx_bytes = self.rx_bytes = 0
         self.tx_dropped_full = 0
         self.lost_at_receiver_bytes = 0
@@ -94,7 +100,7 @@ class PtyEndpoint(UdpEndpoint):
     _now_s = 0.0
 
     def _receive(self, now_s: float) -> list:
-        self._advance(now_s)
+        self._advance_rx(time.monotonic())
         n = int(self._rx_budget)
         if n <= 0:
             return []
@@ -112,29 +118,31 @@ class PtyEndpoint(UdpEndpoint):
     def _decode(self, data: bytes) -> list:
         return self.mav.parse_buffer(data) or []   # a byte stream: frames continue across reads
 
-    def _advance(self, now_s: float) -> None:
-        """Grow both directions' byte budgets by the time since the last poll (capped, so an idle
-        line does not bank bandwidth: a UART moves at most one byte per byte time)."""
-        if self._last_s is None:
-            self._last_s = now_s
-        dt = max(0.0, now_s - self._last_s)
-        self._last_s = now_s
-        cap = max(64.0, self.bytes_per_s * 0.01)
-        self._tx_budget = min(self._tx_budget + dt * self.bytes_per_s, cap)
-        self._rx_budget = min(self._rx_budget + dt * self.bytes_per_s, cap)
+    def _grow(self, budget: float, last: float | None, now: float) -> float:
+        """A direction's byte budget after the time since ``last``. An idle line banks nothing (the
+        TX budget drops to zero when its buffer is empty, the RX one on a short read); the cap
+        (100 ms of bytes) only bounds a catch-up after a stall."""
+        dt = 0.0 if last is None else max(0.0, now - last)
+        return min(budget + dt * self.bytes_per_s, max(64.0, self.bytes_per_s * 0.1))
+
+    def _advance_rx(self, now_wall_s: float) -> None:
+        self._rx_budget = self._grow(self._rx_budget, self._last_rx_s, now_wall_s)
+        self._last_rx_s = now_wall_s
 
     def poll(self, now_s: float):
-        self._now_s = now_s
-        out = super().poll(now_s)   # reads (paced) and releases fault-delayed sends into the TX buffer
+        self._now_s = now_s        # enqueue time (sim) of this step's sends
+        out = super().poll(now_s)   # reads (paced, wall clock) and releases fault-delayed sends into the TX buffer
+        self._tx_budget = self._grow(self._tx_budget, self._last_tx_s, now_s)
+        self._last_tx_s = now_s
         self._pump(now_s)
-        self._sample_load(now_s)
+        self._sample_load(now_s, time.monotonic())
         return out
 
     def _pump(self, now_s: float) -> None:
         n = min(int(self._tx_budget), len(self._tx))
         if n <= 0:
             if not self._tx:
-                self._tx_budget = min(self._tx_budget, 1.0)   # idle line: no banked bytes
+                self._tx_budget = 0.0   # idle line: no banked bytes
             return
         try:
             written = os.write(self._master, bytes(self._tx[:n]))
@@ -154,10 +162,10 @@ class PtyEndpoint(UdpEndpoint):
             _, t_enq = self._tx_ends.popleft()
             self._latency_s.append(now_s - t_enq)
 
-    def _sample_load(self, now_s: float) -> None:
+    def _sample_load(self, now_s: float, wall_s: float) -> None:
         samples = self._load_samples
         if not samples or now_s - samples[-1][0] >= 0.25:
-            samples.append((now_s, self.tx_bytes, self.rx_bytes))
+            samples.append((now_s, wall_s, self.tx_bytes, self.rx_bytes))
             while len(samples) > 2 and now_s - samples[1][0] >= LOAD_WINDOW_S:
                 samples.popleft()
 
@@ -165,10 +173,10 @@ class PtyEndpoint(UdpEndpoint):
     def uart_status(self) -> dict:
         s = self._load_samples
         load = {"tx_pct": None, "rx_pct": None}
-        if len(s) >= 2 and s[-1][0] > s[0][0]:
-            span = s[-1][0] - s[0][0]
-            load = {"tx_pct": round(100.0 * (s[-1][1] - s[0][1]) / (span * self.bytes_per_s), 2),
-                    "rx_pct": round(100.0 * (s[-1][2] - s[0][2]) / (span * self.bytes_per_s), 2)}
+        if len(s) >= 2 and s[-1][0] > s[0][0] and s[-1][1] > s[0][1]:
+            sim_span, wall_span = s[-1][0] - s[0][0], s[-1][1] - s[0][1]   # each direction on its clock
+            load = {"tx_pct": round(100.0 * (s[-1][2] - s[0][2]) / (sim_span * self.bytes_per_s), 2),
+                    "rx_pct": round(100.0 * (s[-1][3] - s[0][3]) / (wall_span * self.bytes_per_s), 2)}
         lat = np.asarray(self._latency_s) * 1000.0
         return {
             "pty": self.pty_path, "link": self.link_path, "baud": self.baud, "bytes_per_s": self.bytes_per_s,
