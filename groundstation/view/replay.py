@@ -39,15 +39,20 @@ def replay(path: Path, context, server, *, world=(), speed: float = 1.0, loop: b
         pub.channel(ch.topic, schema.name if schema else "", schema.data if schema else b"")
     if world:
         pub.channel("/world", fx.SCENE_UPDATE, fx.schema_bytes(fx.SCENE_UPDATE))
+    start = time.monotonic()
+
+    def out_of_time() -> bool:
+        return stop.is_set() or (duration_s is not None and time.monotonic() - start > duration_s)
+
     if subscribed is not None:
         log.info("waiting for a Foxglove client to subscribe")
         while not subscribed.wait(0.1):
-            if stop.is_set():
+            if out_of_time():
+                pub.close()
                 return 0
         stop.wait(0.5)
     world = list(world)
     last_world: dict | None = {"deletions": [], "entities": world} if world else None
-    start = time.monotonic()
     published = 0
     try:
         while True:
@@ -59,7 +64,7 @@ def replay(path: Path, context, server, *, world=(), speed: float = 1.0, loop: b
                 while (wait := due - time.monotonic()) > 0:
                     if stop.wait(min(wait, 0.05)):
                         return published
-                if stop.is_set() or (duration_s is not None and time.monotonic() - start > duration_s):
+                if out_of_time():
                     return published
                 ch = channels[cid]
                 schema = schemas.get(ch.schema_id)
