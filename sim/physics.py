@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.plant_types import PlantConfig, PlantState, yaw_only
+from sim.plant_types import PlantConfig, PlantState, touch_down, yaw_only
 from sim.profile import PlantProfile
 
 GRAVITY_M_S2 = 9.81
@@ -509,13 +509,7 @@ class RealisticPlant:
         return out
 
     def _touch_down(self, x: np.ndarray) -> None:
-        tilt = 2 * math.acos(min(1.0, math.sqrt(x[6] ** 2 + x[9] ** 2)))
-        if -x[5] > self.config.crash_speed_m_s or tilt > self.config.crash_tilt_rad:
-            self.crashed = True
-        x[2] = self.config.ground_z_m
-        x[3:6] = 0.0
-        x[10:13] = 0.0
-        x[6:10] = yaw_only(x[6:10])
+        self.crashed |= touch_down(x, self.config)
         self.on_ground = True
 
     def state(self) -> PlantState:

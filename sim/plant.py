@@ -22,7 +22,7 @@ from onboard.frames import quat_from_yaw, yaw_from_quat  # pure math (one home);
 from onboard.model import GRAVITY_M_S2, Payload, VehicleModel
 from onboard.model import layout
 from onboard.model.dynamics import rk4_step_function
-from sim.plant_types import Mismatch, PlantConfig, PlantState, yaw_only
+from sim.plant_types import Mismatch, PlantConfig, PlantState, touch_down, yaw_only
 
 __all__ = ["Mismatch", "Plant", "PlantConfig", "PlantState", "yaw_only"]
 
@@ -153,13 +153,7 @@ class Plant:
         return self.state()
 
     def _touch_down(self, x: np.ndarray) -> None:
-        tilt = 2 * math.acos(min(1.0, math.sqrt(x[6] ** 2 + x[9] ** 2)))
-        if -x[5] > self.config.crash_speed_m_s or tilt > self.config.crash_tilt_rad:
-            self.crashed = True
-        x[2] = self.config.ground_z_m
-        x[3:6] = 0.0
-        x[10:13] = 0.0
-        x[6:10] = yaw_only(x[6:10])
+        self.crashed |= touch_down(x, self.config)
         self.on_ground = True
 
     def state(self) -> PlantState:

@@ -62,3 +62,15 @@ class PlantState:
 def yaw_only(q: np.ndarray) -> np.ndarray:
     """The heading part of an attitude (level, same yaw)."""
     return quat_from_yaw(yaw_from_quat(q))
+
+
+def touch_down(x: np.ndarray, cfg: PlantConfig) -> bool:
+    """The vehicle meets the ground (state ``x`` changed in place: on the ground, at rest, level,
+    same yaw). True when it hit too fast or too tilted to count as a landing (a crash)."""
+    tilt = 2 * math.acos(min(1.0, math.sqrt(x[6] ** 2 + x[9] ** 2)))
+    crashed = -x[5] > cfg.crash_speed_m_s or tilt > cfg.crash_tilt_rad
+    x[2] = cfg.ground_z_m
+    x[3:6] = 0.0
+    x[10:13] = 0.0
+    x[6:10] = yaw_only(x[6:10])
+    return bool(crashed)
