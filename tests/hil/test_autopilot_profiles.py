@@ -21,6 +21,12 @@ from .test_service_flight import fly
 pytestmark = pytest.mark.hil
 
 # What docs/operations.md documents as each profile's version and defaults.
+# check refuses (service [mavlink], words its reason must contain): one mode per profile it would ignore
+REFUSALS = {
+    "px4-1.13": ({"offboard_mode": "motors", "px4_mixer": "airframe"}, ["roll/pitch/yaw/thrust", 'px4_mixer = "passthrough"']),
+    "px4-1.15": ({"offboard_mode": "motors"}, ["PX4 1.15.4 ignores SET_ACTUATOR_CONTROL_TARGET", '"rates"']),
+    "ardupilot-4.5": ({"offboard_mode": "rates"}, ["climb rate", "GUID_OPTIONS = 8"]),
+}
 DOCUMENTED = {
     "px4-1.13": ((1, 13, 3), mavlink2.MAV_AUTOPILOT_PX4,
                  {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0, "COM_RC_IN_MODE": 3, "EKF2_EV_DELAY": 0.0,
@@ -48,6 +54,17 @@ def _param_values(conn, bytewise: bool, timeout_s: float = 5.0) -> dict[str, tup
             value = bytewise_to_int(value) if bytewise else int(value)
         got[m.param_id] = (value, m.param_type)
     return got
+
+
+def _check(cfg: dict, tmp_path) -> tuple[int, dict]:
+    import json
+
+    path = tmp_path / "onboard.toml"
+    path.write_text(to_toml(cfg))
+    proc = subprocess.run([sys.executable, "-m", "onboard.cli", "check", "--config", str(path), "--json"],
+                          cwd=REPO_ROOT, capture_output=True, text=True, timeout=60)
+    report = json.loads(proc.stdout)
+    return proc.returncode, {c["name"]: c for c in report["checks"]}
 
 
 def _mavsdk_reads(sim, profile: str) -> None:
@@ -79,10 +96,17 @@ def _mavsdk_reads(sim, profile: str) -> None:
 
 
 @pytest.mark.parametrize("profile", list(DOCUMENTED))
-def test_that_mavsdk_and_pymavlink_read_version_telemetry_and_the_documented_parameters_of_each_profile(
-        profile, sim_vehicle):
+def test_that_check_refuses_what_each_profile_ignores_and_real_clients_read_its_version_and_parameters(
+        profile, sim_vehicle, tmp_path):
     version, autopilot, defaults = DOCUMENTED[profile]
     sim = sim_vehicle({"sim": {"initial_pos_enu_m": [2.0, 1.0, 0.0]}}, extra_args=("--autopilot", profile))
+    mavlink, words = REFUSALS[profile]
+    rc, checks = _check({"schema_version": 1, "mavlink": {"url": sim.onboard_url, **mavlink},
+                         "servo": {"enabled": False}, "control": {"controller": "lqr"},
+                         "log": {"dir": str(tmp_path / "logs")}}, tmp_path)
+    assert rc == 1 and checks["mavlink"]["result"] == "FAIL", checks["mavlink"]
+    for word in words:
+        assert word in checks["mavlink"]["reason"], checks["mavlink"]["reason"]
     _mavsdk_reads(sim, profile)
     conn = mavutil.mavlink_connection(sim.onboard_url, source_system=1, source_component=191, dialect="common")
     try:
@@ -149,37 +173,6 @@ def test_that_the_service_flies_each_profile_in_its_supported_offboard_mode(prof
     z = log["/state"].array("pos_enu_m")[:, 2]
     assert z.max() > 0.6
     assert {m.get("mode") for m in log["/commands"].messages} == {mode}
-
-
-def _check(cfg: dict, tmp_path) -> tuple[int, dict]:
-    import json
-
-    path = tmp_path / "onboard.toml"
-    path.write_text(to_toml(cfg))
-    proc = subprocess.run([sys.executable, "-m", "onboard.cli", "check", "--config", str(path), "--json"],
-                          cwd=REPO_ROOT, capture_output=True, text=True, timeout=60)
-    report = json.loads(proc.stdout)
-    return proc.returncode, {c["name"]: c for c in report["checks"]}
-
-
-REFUSALS = [   # (profile, sim tables, service [mavlink], words the reason must contain)
-    ("px4-1.15", {}, {"offboard_mode": "motors"}, ["PX4 1.15.4 ignores SET_ACTUATOR_CONTROL_TARGET", '"rates"']),
-    ("px4-1.13", {"autopilot": {"mixer": "airframe"}}, {"offboard_mode": "motors"},
-     ["roll/pitch/yaw/thrust", 'px4_mixer = "passthrough"']),
-    ("ardupilot-4.5", {}, {"offboard_mode": "rates"}, ["climb rate", "GUID_OPTIONS = 8"]),
-]
-
-
-@pytest.mark.parametrize("profile,tables,mavlink,words", REFUSALS)
-def test_that_check_refuses_an_offboard_mode_the_autopilot_would_ignore(profile, tables, mavlink, words,
-                                                                       sim_vehicle, tmp_path):
-    sim = sim_vehicle(tables, extra_args=("--autopilot", profile))
-    cfg = {"schema_version": 1, "mavlink": {"url": sim.onboard_url, **mavlink},
-           "servo": {"enabled": False}, "control": {"controller": "lqr"}, "log": {"dir": str(tmp_path / "logs")}}
-    rc, checks = _check(cfg, tmp_path)
-    assert rc == 1 and checks["mavlink"]["result"] == "FAIL", checks["mavlink"]
-    for word in words:
-        assert word in checks["mavlink"]["reason"], checks["mavlink"]["reason"]
 
 
 def test_that_run_refuses_at_start_what_check_refuses(sim_vehicle, processes, tmp_path):

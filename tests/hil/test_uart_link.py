@@ -53,3 +53,48 @@ def test_that_the_service_flies_the_builtin_sequence_over_a_921600_baud_serial_l
     # A loose bound: on a loaded machine the sim falls behind real time and the reference runs
     # ahead of it (tests/hil/test_service_flight.py holds the tight tracking bounds).
     assert flying.sum() > 2000 and np.mean(err) < 0.5 and np.max(err) < 1.5, (np.mean(err), np.max(err))
+
+
+@pytest.mark.parametrize("baud", [57600, 921600])
+def test_that_the_shaped_pty_paces_bytes_at_baud_over_10_and_drops_whole_messages_when_full(baud):
+    """In-process: 2 s of sim time at the default onboard streams with a reader that keeps up.
+    At 57 600 baud the streams (~37 kB/s) cannot fit: the line runs full and the bounded TX buffer
+    drops whole messages; at 921 600 everything goes through at ~41 % load."""
+    import os
+
+    import msgspec
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from sim.autopilot.config import load_config
+    from sim.vehicle import SimVehicle
+
+    cfg = load_config(None)
+    cfg = msgspec.structs.replace(cfg, sim=msgspec.structs.replace(cfg.sim, servo_board="none"),
+                                  estimate=msgspec.structs.replace(cfg.estimate, source="truth"),
+                                  mavlink=msgspec.structs.replace(cfg.mavlink, onboard_serial_baud=baud))
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    got, received = [], 0
+    with SimVehicle(cfg) as v:
+        ep = v.endpoints["onboard"]
+        fd = os.open(ep.pty_path, os.O_RDWR | os.O_NONBLOCK)
+        try:
+            for _ in range(1000):       # 2 s of sim time, as fast as it runs
+                v.tick()
+                try:
+                    data = os.read(fd, 65536)
+                except BlockingIOError:
+                    continue
+                received += len(data)
+                got += [m for m in parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+        finally:
+            os.close(fd)
+        uart = ep.uart_status()
+    assert received == uart["tx_bytes"]
+    # the bytes on the wire never exceed what baud/10 carries in 2 s (plus one step of slack)
+    assert received <= baud / 10 * (2.0 + 0.01)
+    if baud == 57600:
+        assert uart["tx_dropped_full"] > 0 and received > 0.9 * baud / 10 * 2.0   # full line, then drops
+    else:
+        assert uart["tx_dropped_full"] == 0 and 35.0 < uart["load"]["tx_pct"] < 50.0
+    assert {m.get_type() for m in got} >= {"HEARTBEAT", "ODOMETRY"}   # whole frames, none cut by a drop
