@@ -211,7 +211,9 @@ class HilRig(StartedInContext):
         }
         if status.get("mocap"):   # the service reads the sim's Qualisys RT server and forwards ODOMETRY
             service_cfg["mocap"] = {"enabled": True, "host": "127.0.0.1", "port": status["mocap"]["port"],
-                                    "body": status["mocap"]["body"], "rate_hz": status["mocap"]["rate_hz"]}
+                                    "body": status["mocap"]["body"], "rate_hz": status["mocap"]["rate_hz"],
+                                    # the system's latency, as an operator takes it from QTM's specification
+                                    "capture_latency_s": status["mocap"]["latency_s"]}
         for key, value in c.service.items():   # merge tables one level deep
             if isinstance(value, dict) and isinstance(service_cfg.get(key), dict):
                 service_cfg[key] = {**service_cfg[key], **value}

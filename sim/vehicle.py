@@ -84,6 +84,7 @@ class SimVehicle(StartedInContext):
         self.crash_reason: str | None = None
         self._object_states: list[str] = []
         self._stop = threading.Event()
+        self._wall0 = time.monotonic()   # the autopilot's (and the mocap computer's) clock starts here
 
     # ------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -131,7 +132,7 @@ class SimVehicle(StartedInContext):
             from sim.mocap.qtm_server import QtmRtServer
 
             try:
-                self.mocap = QtmRtServer(c.mocap, c.sim.seed)
+                self.mocap = QtmRtServer(c.mocap, c.sim.seed, clock=self.autopilot_clock_s)
             except OSError as exc:
                 raise ConfigError(f"mocap.port: cannot bind {c.mocap.bind_host}:{c.mocap.port}: {exc.strerror}") from None
         self.metrics = EstimateMetrics()
@@ -155,7 +156,6 @@ class SimVehicle(StartedInContext):
                 raise ConfigError(f"mavlink.{name}_bind_port: cannot bind {m.bind_host}:{port}: {exc.strerror}") from None
         self.server = MavlinkServer(c, self.autopilot, self.endpoints,
                                     set_size=self._set_size_normalised if self.board is None else None)
-        self._wall0 = time.monotonic()
         self._now_s = 0.0
         # (autopilot clock, sim time) of the last second of steps: maps a vision stamp onto sim time
         self._clock_map = np.full((2, 1024), np.nan)

@@ -49,6 +49,11 @@ class MocapSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     pos_std_m: Pos = 0.002
     att_std_rad: Pos = math.radians(0.5)
     timesync_period_s: Pos = 1.0               # TIMESYNC requests to the autopilot
+    # Stamps: "capture" = the system's own frame time mapped onto ours (its offset estimated from the
+    # least-delayed frames), minus capture_latency_s: the network/scheduling jitter on the way here
+    # does not reach the estimator; "arrival" = when the frame arrived (EKF2_EV_DELAY covers the rest).
+    stamp: Literal["capture", "arrival"] = "capture"
+    capture_latency_s: Annotated[float, msgspec.Meta(ge=0, le=0.2)] = 0.0   # the system's own minimum latency
     # The controller's state: the autopilot's fused estimate (mocap → ODOMETRY → EKF2/EKF3), or a
     # fusion on the onboard computer of the mocap pose with the autopilot's IMU (HIGHRES_IMU).
     state_source: Literal["autopilot", "onboard"] = "autopilot"

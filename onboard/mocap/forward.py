@@ -38,6 +38,31 @@ def pose_covariance(pos_std_m: float, att_std_rad: float) -> list[float]:
     return cov
 
 
+class _ClockMap:
+    """The mocap system's frame clock → our monotonic clock: offset = the smallest (arrival − frame
+    time) over the last ``window`` frames (the least-delayed frame bounds the true offset)."""
+
+    def __init__(self, window: int = 500):
+        import collections
+
+        self._offsets = collections.deque(maxlen=window)
+        self._min = float("inf")
+
+    def local_time(self, t_mocap_s: float, t_rx_s: float) -> float:
+        off = t_rx_s - t_mocap_s
+        if self._offsets and abs(off - self._min) > 1.0:   # the system restarted its clock
+            self._offsets.clear()
+            self._min = float("inf")
+        full = len(self._offsets) == self._offsets.maxlen
+        dropped = self._offsets[0] if full else None
+        self._offsets.append(off)
+        if off < self._min or not math.isfinite(self._min):
+            self._min = off
+        elif dropped is not None and dropped <= self._min:
+            self._min = min(self._offsets)
+        return t_mocap_s + self._min
+
+
 class MocapForwarder:
     """Owns the mocap source and its monitor; sends ODOMETRY on ``link`` (a MavlinkLink)."""
 
@@ -54,6 +79,7 @@ class MocapForwarder:
         self.forwarded = 0
         self.not_synced = 0
         self.send_errors = 0
+        self._clock = _ClockMap()
 
     def start(self) -> None:
         self.source.start(self._on_sample)
@@ -69,7 +95,10 @@ class MocapForwarder:
             self.on_good(s)
         if not self.cfg.forward:
             return
-        t_ap = self.link.timesync.autopilot_time_s(s.t_rx_s)
+        t_local = s.t_rx_s
+        if self.cfg.stamp == "capture":
+            t_local = self._clock.local_time(s.t_mocap_s, s.t_rx_s) - self.cfg.capture_latency_s
+        t_ap = self.link.timesync.autopilot_time_s(t_local)
         if t_ap is None:
             self.not_synced += 1
             return

@@ -136,8 +136,11 @@ class _Client:
 class QtmRtServer:
     """Use as a context manager; :attr:`port` is the bound TCP port."""
 
-    def __init__(self, cfg: MocapServerCfg, seed: int = 1):
+    def __init__(self, cfg: MocapServerCfg, seed: int = 1, clock=None):
+        """``clock() -> s``: the QTM computer's clock for the frame timestamps (wall time; None:
+        the sim time passed to :meth:`step`)."""
         self.cfg = cfg
+        self._clock = clock
         self.stats = ServerStats()
         self.alignment = MocapAlignment(cfg.lab_to_enu_wxyz, cfg.lab_origin_enu_m, cfg.flu_to_body_wxyz)
         self._rng = np.random.default_rng(seed + 4243)
@@ -195,7 +198,7 @@ class QtmRtServer:
     def _capture(self, now_s: float, pos_enu_m, quat_enu_flu, tracked: bool, frozen: bool) -> None:
         self._frame_number += 1
         self.stats.frames_captured += 1
-        t_us = int(round(now_s * 1e6))
+        t_us = int(round((self._clock() if self._clock is not None else now_s) * 1e6))
         if frozen and self._frozen is not None:
             f = self._frozen
             frame = MocapFrame(self._frame_number, t_us, f.pos_lab_mm, f.q_lab_body, f.residual_mm)
