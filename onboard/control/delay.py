@@ -100,6 +100,8 @@ class DelayCompensator:
         """Forget the commands (e.g. on the ground, when nothing was flown)."""
         self._cmds: deque[tuple[float, np.ndarray]] = deque(maxlen=self._history_len)  # (t_sent_s, thrusts_n)
         self._t_start_last: float | None = None
+        self._anchor_t: float | None = None        # the motor-lag state u_eff is known at this time
+        self._anchor_u: np.ndarray | None = None
         self.last_horizon_s = 0.0
         self.predictions = 0
 
@@ -150,22 +152,18 @@ class DelayCompensator:
         t_end = t_state_s + horizon
         d = self.actuation_delay_s
         cmds = self._cmds
-        # The thrusts at t_state: the lag run over the commands that acted before it.
+        self._advance_anchor(t_state_s)       # the thrusts at the state's time, incrementally
+        u_eff = self._anchor_u.copy()
         i = 0
-        u_eff = cmds[0][1].copy()
-        t = cmds[0][0] + d
         n = len(cmds)
-        while i + 1 < n and cmds[i + 1][0] + d <= t_state_s:
-            self._lag(u_eff, cmds[i][1], cmds[i + 1][0] + d - t)
-            t = cmds[i + 1][0] + d
-            i += 1
-        if t < t_state_s:
-            self._lag(u_eff, cmds[i][1], t_state_s - t)
         np.copyto(self._p, params_row)
         np.copyto(self._x, x)
         t = t_state_s
         while t < t_end - 1e-9:
             t_next_cmd = cmds[i + 1][0] + d if i + 1 < n else math.inf
+            if t_next_cmd <= t:            # acted already (a state older than the anchor)
+                i += 1
+                continue
             h = min(_MAX_SUBSTEP_S, t_end - t, t_next_cmd - t)
             u_cmd = cmds[i][1]
             # Mean thrust of the first-order lag over the substep (exact for the held command).
@@ -187,6 +185,22 @@ class DelayCompensator:
         self.last_horizon_s = horizon
         self.predictions += 1
         return self._x.copy()
+
+    def _advance_anchor(self, t_s: float) -> None:
+        """Carry the motor-lag state forward to ``t_s`` over the commands that acted meanwhile,
+        forgetting those that no longer act (so a prediction walks only the last few)."""
+        cmds, d = self._cmds, self.actuation_delay_s
+        if self._anchor_t is None:
+            self._anchor_t = cmds[0][0] + d           # the motors start where the first command asks
+            self._anchor_u = cmds[0][1].copy()
+        if t_s <= self._anchor_t:
+            return
+        while len(cmds) > 1 and cmds[1][0] + d <= t_s:
+            self._lag(self._anchor_u, cmds[0][1], cmds[1][0] + d - self._anchor_t)
+            self._anchor_t = max(self._anchor_t, cmds[1][0] + d)
+            cmds.popleft()
+        self._lag(self._anchor_u, cmds[0][1], t_s - self._anchor_t)
+        self._anchor_t = t_s
 
     def _lag(self, u_eff: np.ndarray, u_cmd: np.ndarray, dt_s: float) -> None:
         if dt_s <= 0:
