@@ -15,6 +15,7 @@ COMMANDS = {
         "hil": "sim.bench.hil:run|60 s HIL flight: jitter, deadline misses, latency, CPU",
         "zenoh": "sim.bench.zenoh:run|mission round trip and telemetry throughput over Zenoh",
         "soak": "sim.bench.soak:run|repeat HIL missions for N minutes: memory, CPU, misses, reconnects",
+        "loop": "sim.bench.loop:run|the onboard control loop alone in real time: latency, step time, misses",
         "uart": "sim.bench.uart:run|the onboard link on a baud-shaped pty vs UDP: load %, latency",
         "mocap": "sim.bench.mocap:run|mocap → ODOMETRY → the autopilot's EV fusion: latency, estimate error",
     },

@@ -1,0 +1,152 @@
+"""``ringrotor-sim bench loop``: the onboard control loop alone, in real time, in this process.
+
+A stand-in for the MAVLink link publishes a hover state estimate every 10 ms from its own thread
+(as the link's reader thread does, at an arbitrary phase); the loop runs through the real port
+adapter (onboard/mavlink/port.py) with the real NMPC, fallback, stage parameters and mission
+executor, its phase held at FLYING (armed, offboard, no mission: a hover reference). No sim, no
+servo board, no Zenoh: what is measured is the loop itself — state receive → command sent,
+step time, deadline misses (command > 5 ms after its state, or none within 15 ms), predicted
+steps — free of the sim's own lateness. ``--pin CPU`` runs it on one core (as the service
+runs on the Jetson), ``--fifo PRIORITY`` with SCHED_FIFO where permitted (both reported).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import threading
+import time
+
+import numpy as np
+
+from sim.bench.common import distribution, print_table, results_dir, write_json
+from sim.bench.hil import positive_float
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration-s", type=positive_float, default=30.0, help="how long to run (default 30 s)")
+    p.add_argument("--controller", choices=("nmpc", "lqr", "pid"), default="nmpc")
+    p.add_argument("--pin", type=int, default=None, metavar="CPU", help="run on this CPU only")
+    p.add_argument("--fifo", type=int, default=None, metavar="PRIORITY",
+                   help="SCHED_FIFO with this priority (1-99) where permitted")
+    p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
+
+
+class _Status:
+    def __init__(self):
+        from onboard.mavlink.px4 import FlightMode, LandedState
+
+        self.armed, self.mode, self.landed_state = True, FlightMode.OFFBOARD, LandedState.IN_AIR
+        self.battery_remaining, self.battery_voltage_v = 1.0, 16.0
+        self.system_status, self.critical_texts = 4, ()
+
+
+class HoverLink:
+    """What AutopilotPortAdapter reads of a MavlinkLink: a hover state every ``period_s``."""
+
+    def __init__(self, period_s: float = 0.01):
+        self.period_s = period_s
+        self.status = _Status()
+        self.sent = 0
+        self._listeners: list = []
+        self._estimate = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="hover-link", daemon=True)
+
+    def add_state_listener(self, callback) -> None:
+        self._listeners.append(callback)
+
+    def state_estimate(self):
+        return self._estimate
+
+    def autopilot_status(self):
+        return self.status
+
+    def send_motor_commands(self, command) -> None:
+        self.sent += 1
+
+    def send_rate_setpoint(self, rate, thrust) -> None:
+        self.sent += 1
+
+    def start(self) -> "HoverLink":
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+
+    def _run(self) -> None:
+        from onboard.service.ports import StateEstimate
+
+        quat = np.array([1.0, 0.0, 0.0, 0.0])
+        next_t = time.monotonic() + 0.0037
+        while not self._stop.is_set():
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            now = time.monotonic()
+            self._estimate = StateEstimate(now, np.array([0.0, 0.0, 1.0]), np.zeros(3), quat, np.zeros(3), now)
+            for callback in self._listeners:
+                callback(self._estimate)
+            next_t += self.period_s
+
+
+def measure(args) -> dict:
+    from onboard.control.factory import make_controller
+    from onboard.control.nmpc.stage_params import StageParamProvider
+    from onboard.interface.limits import Geofence, VehicleLimits
+    from onboard.mavlink.port import AutopilotPortAdapter
+    from onboard.missions.executor import MissionExecutor
+    from onboard.model import VehicleModel
+    from onboard.service.loop import ControlLoop, ControlStack, FlightPhase, LoopConfig, LoopPorts
+    from onboard.service.realtime import apply_process_settings
+
+    process = apply_process_settings([args.pin] if args.pin is not None else None,
+                                     "fifo" if args.fifo else "other", args.fifo or 0)
+    model = VehicleModel.default()
+    link = HoverLink()
+    stack = ControlStack(model=model, controller=make_controller(args.controller, model),
+                         fallback=make_controller("lqr", model, as_fallback=True),
+                         stage_params=StageParamProvider(model),
+                         executor=MissionExecutor(model, VehicleLimits(), Geofence(), lambda e: None, "bench"))
+    loop = ControlLoop(LoopConfig(manage_gc=True), LoopPorts(autopilot=AutopilotPortAdapter(link)), stack)
+    loop.phase = FlightPhase.FLYING
+    link.start()
+    time.sleep(0.2)
+    t0 = time.monotonic()
+    try:
+        loop.run(args.duration_s)
+    finally:
+        link.stop()
+    st = loop.stats
+    lat, step = st.latency_ms.values(), st.step_ms.values()
+    return {
+        "bench": "loop", "duration_s": round(time.monotonic() - t0, 2), "controller": args.controller,
+        "process": process.to_dict(),
+        "loop": {"steps": st.steps, "deadline_misses": st.deadline_misses, "late_commands": st.late_commands,
+                 "command_gaps": st.command_gaps, "predicted_steps": st.predicted_steps,
+                 "latency_ms": distribution(lat), "step_ms": distribution(step),
+                 "period_ms": distribution(st.period_ms.values()), "gc_collections": st.gc_collections},
+        "machine": {"cpus": os.cpu_count(), "loadavg_1min": round(os.getloadavg()[0], 2)},
+    }
+
+
+def run(args) -> int:
+    result = measure(args)
+    out = results_dir() / "bench_loop.json"
+    write_json(out, result)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    lp = result["loop"]
+    rows = [["process", f"CPUs {result['process']['cpu_affinity']}, {result['process']['sched_policy']}"
+                        + (f" (refused: {result['process']['refused']})" if result['process']['refused'] else "")],
+            ["steps", f"{lp['steps']} in {result['duration_s']} s ({lp['predicted_steps']} predicted)"],
+            ["deadline misses", f"{lp['deadline_misses']} ({100 * lp['deadline_misses'] / max(1, lp['steps']):.2f} %)"],
+            ["latency median / p99", f"{lp['latency_ms']['median']:.3f} / {lp['latency_ms']['p99']:.3f} ms"],
+            ["step median / p99", f"{lp['step_ms']['median']:.3f} / {lp['step_ms']['p99']:.3f} ms"],
+            ["machine load (1 min)", f"{result['machine']['loadavg_1min']} on {result['machine']['cpus']} CPUs"]]
+    print_table(["metric", "value"], rows, title=f"control loop alone ({result['controller']})")
+    print(f"\nwrote {out}")
+    return 0
