@@ -124,3 +124,23 @@ class MocapForwarder:
 
     def close(self) -> None:
         self.source.close()
+
+
+def vision_fusion_problems(info) -> list[str]:
+    """What keeps this autopilot's estimator from fusing the forwarded mocap, from its probed
+    parameters (:class:`onboard.mavlink.firmware.AutopilotInfo`); [] when nothing does (or the
+    parameters did not answer)."""
+    p, out = info.params, []
+    if info.firmware == "px4":
+        if "EKF2_AID_MASK" in p and not int(p["EKF2_AID_MASK"]) & 8:
+            out.append(f"EKF2_AID_MASK {p['EKF2_AID_MASK']:g} lacks bit 3 (vision position): set 24 "
+                       "(vision position + yaw) and EKF2_HGT_MODE 3")
+        if "EKF2_EV_CTRL" in p and not int(p["EKF2_EV_CTRL"]) & 1:
+            out.append(f"EKF2_EV_CTRL {p['EKF2_EV_CTRL']:g} lacks bit 0 (horizontal position): set 15 "
+                       "and EKF2_HGT_REF 3")
+    elif info.firmware == "ardupilot":
+        if "VISO_TYPE" in p and int(p["VISO_TYPE"]) != 1:
+            out.append(f"VISO_TYPE {p['VISO_TYPE']:g}: set 1 (MAVLink)")
+        if "EK3_SRC1_POSXY" in p and int(p["EK3_SRC1_POSXY"]) != 6:
+            out.append(f"EK3_SRC1_POSXY {p['EK3_SRC1_POSXY']:g}: set 6 (ExternalNav), and EK3_SRC1_POSZ/YAW 6")
+    return out

@@ -100,7 +100,11 @@ class Service:
         log.info("autopilot: %s", self.autopilot_info.summary())
         self.autopilot = AutopilotPortAdapter(self.link)
         if cfg.mocap.enabled:
+            from onboard.mocap.forward import vision_fusion_problems
             from onboard.mocap.runtime import open_mocap
+
+            for problem in vision_fusion_problems(self.autopilot_info):
+                log.warning("mocap: the autopilot will not fuse the forwarded ODOMETRY: %s (docs/mocap.md)", problem)
 
             self.mocap, self.autopilot = open_mocap(cfg.mocap, self.link, self.autopilot)
         if cfg.servo.enabled:

@@ -72,3 +72,14 @@ def test_that_the_autopilot_estimate_counts_as_stale_while_the_mocap_is_lost():
     assert port.is_armed()                                           # everything else passes through
     gated_off = MocapStatePort(inner, fwd, MocapSection(enabled=True, gate_state=False), None)
     assert gated_off.latest_state().t_rx_s == now + 0.02
+
+
+def test_that_the_parameters_that_keep_the_mocap_out_of_the_estimator_are_named():
+    from onboard.mavlink.firmware import AutopilotInfo
+    from onboard.mocap.forward import vision_fusion_problems
+
+    px4_113 = AutopilotInfo("px4", (1, 13, 3), params={"EKF2_AID_MASK": 1.0, "EKF2_HGT_MODE": 0.0})
+    assert "EKF2_AID_MASK 1 lacks bit 3" in vision_fusion_problems(px4_113)[0]
+    assert vision_fusion_problems(AutopilotInfo("px4", (1, 15, 4), params={"EKF2_EV_CTRL": 15.0})) == []
+    ardupilot = AutopilotInfo("ardupilot", (4, 5, 7), params={"VISO_TYPE": 0.0, "EK3_SRC1_POSXY": 3.0})
+    assert [p.split()[0] for p in vision_fusion_problems(ardupilot)] == ["VISO_TYPE", "EK3_SRC1_POSXY"]
