@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.plant_types import PlantConfig, PlantState, touch_down, yaw_only
+from sim.plant_types import GroundContact, PlantConfig, PlantState
 from sim.profile import PlantProfile
 
 GRAVITY_M_S2 = 9.81
@@ -117,7 +117,7 @@ class Truth:
                 "k_t_n_per_rad_s2": self.k_t.tolist(), "seed": self.seed}
 
 
-class RealisticPlant:
+class RealisticPlant(GroundContact):
     """Truth plant with the realistic profile. Not thread-safe: one owner steps it."""
 
     profile_name = "realistic"
@@ -480,19 +480,10 @@ class RealisticPlant:
             rot = rot_from_quat(self.x[6:10])
             force, _, _ = self._wrench(self.x, rot, c)
             if rot[2] @ force <= c["mass"] * GRAVITY_M_S2:
-                self.x[3:6] = 0.0
-                self.x[6:10] = yaw_only(self.x[6:10])
-                self.x[10:13] = 0.0
-                self.x[2] = self.config.ground_z_m
-                self.acc_enu_m_s2 = np.zeros(3)
+                self._rest_on_ground()
                 self.t_s += dt
                 return self.state()
-        x_next = np.array(self._rk4(self.x.tolist(), c, dt))
-        self.on_ground = False
-        if x_next[2] < self.config.ground_z_m:
-            self._touch_down(x_next)
-        self.x = x_next
-        self.acc_enu_m_s2 = (self.x[3:6] - v_before) / dt
+        self._advance(np.array(self._rk4(self.x.tolist(), c, dt)), v_before, dt)
         self.t_s += dt
         return self.state()
 
@@ -508,14 +499,5 @@ class RealisticPlant:
         out[6:10] = [v / n for v in out[6:10]]
         return out
 
-    def _touch_down(self, x: np.ndarray) -> None:
-        self.crashed |= touch_down(x, self.config)
-        self.on_ground = True
-
     def state(self) -> PlantState:
-        x = self.x
-        return PlantState(
-            t_s=self.t_s, pos_enu_m=x[0:3].copy(), vel_enu_m_s=x[3:6].copy(), quat_wxyz=x[6:10].copy(),
-            rate_flu_rad_s=x[10:13].copy(), acc_enu_m_s2=self.acc_enu_m_s2.copy(),
-            thrusts_n=self.rotor_thrusts_n(), size_m=self.size_m, on_ground=self.on_ground, crashed=self.crashed,
-        )
+        return self._state_with(self.rotor_thrusts_n())

@@ -22,12 +22,12 @@ from onboard.frames import quat_from_yaw, yaw_from_quat  # pure math (one home);
 from onboard.model import GRAVITY_M_S2, Payload, VehicleModel
 from onboard.model import layout
 from onboard.model.dynamics import rk4_step_function
-from sim.plant_types import Mismatch, PlantConfig, PlantState, touch_down, yaw_only
+from sim.plant_types import GroundContact, Mismatch, PlantConfig, PlantState, yaw_only
 
 __all__ = ["Mismatch", "Plant", "PlantConfig", "PlantState", "yaw_only"]
 
 
-class Plant:
+class Plant(GroundContact):
     """Truth plant of the ``ideal`` profile (the controller's model). Not thread-safe: one owner
     steps it. The ``realistic`` profile's plant is :class:`sim.physics.RealisticPlant`."""
 
@@ -136,31 +136,11 @@ class Plant:
             return self.state()
         weight = p[0] * GRAVITY_M_S2
         if self.on_ground and actual.sum() <= weight:
-            # Resting on the ground: level, no motion.
-            self.x[3:6] = 0.0
-            self.x[6:10] = yaw_only(self.x[6:10])
-            self.x[10:13] = 0.0
-            self.x[2] = self.config.ground_z_m
-            self.acc_enu_m_s2 = np.zeros(3)
+            self._rest_on_ground()
         else:
-            x_next = np.asarray(self._step(self.x, actual, p)).ravel()
-            self.on_ground = False
-            if x_next[2] < self.config.ground_z_m:
-                self._touch_down(x_next)
-            self.x = x_next
-            self.acc_enu_m_s2 = (self.x[3:6] - v_before) / dt
+            self._advance(np.asarray(self._step(self.x, actual, p)).ravel(), v_before, dt)
         self.t_s += dt
         return self.state()
 
-    def _touch_down(self, x: np.ndarray) -> None:
-        self.crashed |= touch_down(x, self.config)
-        self.on_ground = True
-
     def state(self) -> PlantState:
-        x = self.x
-        return PlantState(
-            t_s=self.t_s, pos_enu_m=x[0:3].copy(), vel_enu_m_s=x[3:6].copy(), quat_wxyz=x[6:10].copy(),
-            rate_flu_rad_s=x[10:13].copy(), acc_enu_m_s2=self.acc_enu_m_s2.copy(),
-            thrusts_n=self.thrusts_n * self.motor_scale, size_m=self.size_m,
-            on_ground=self.on_ground, crashed=self.crashed,
-        )
+        return self._state_with(self.thrusts_n * self.motor_scale)

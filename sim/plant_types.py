@@ -74,3 +74,36 @@ def touch_down(x: np.ndarray, cfg: PlantConfig) -> bool:
     x[10:13] = 0.0
     x[6:10] = yaw_only(x[6:10])
     return bool(crashed)
+
+
+class GroundContact:
+    """What both plants (sim/plant.py ideal, sim/physics.py realistic) do alike with their state
+    ``x`` (13,), ``t_s``, ``acc_enu_m_s2``, ``size_m``, ``on_ground``, ``crashed``, ``config``."""
+
+    def _touch_down(self, x: np.ndarray) -> None:
+        self.crashed |= touch_down(x, self.config)
+        self.on_ground = True
+
+    def _rest_on_ground(self) -> None:
+        """Resting on the ground (thrust below the weight): level, no motion."""
+        self.x[3:6] = 0.0
+        self.x[6:10] = yaw_only(self.x[6:10])
+        self.x[10:13] = 0.0
+        self.x[2] = self.config.ground_z_m
+        self.acc_enu_m_s2 = np.zeros(3)
+
+    def _advance(self, x_next: np.ndarray, v_before: np.ndarray, dt: float) -> None:
+        """Take the integrated state; below the ground it touches down (a landing or a crash)."""
+        self.on_ground = False
+        if x_next[2] < self.config.ground_z_m:
+            self._touch_down(x_next)
+        self.x = x_next
+        self.acc_enu_m_s2 = (self.x[3:6] - v_before) / dt
+
+    def _state_with(self, thrusts_n: np.ndarray) -> PlantState:
+        x = self.x
+        return PlantState(
+            t_s=self.t_s, pos_enu_m=x[0:3].copy(), vel_enu_m_s=x[3:6].copy(), quat_wxyz=x[6:10].copy(),
+            rate_flu_rad_s=x[10:13].copy(), acc_enu_m_s2=self.acc_enu_m_s2.copy(), thrusts_n=thrusts_n,
+            size_m=self.size_m, on_ground=self.on_ground, crashed=self.crashed,
+        )

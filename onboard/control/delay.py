@@ -40,12 +40,11 @@ from __future__ import annotations
 import math
 from collections import deque
 
-import casadi as ca
 import numpy as np
 
 from onboard.control.base import ControllerStatus, ControlOutput, ReferenceWindow
 from onboard.model import VehicleModel, layout
-from onboard.model.dynamics import rk4_expr
+from onboard.model.dynamics import rk4_variable_step_function
 
 _MAX_SUBSTEP_S = 0.0025      # RK4 substep of the prediction (the plant itself steps at 2 ms)
 
@@ -78,11 +77,7 @@ class DelayCompensator:
         self._latency_filter = float(latency_filter)
         self._history_len = int(history)
         # One RK4 step with the step length as an input, evaluated through a zero-copy buffer.
-        x = ca.SX.sym("x", layout.N_STATES)
-        u = ca.SX.sym("u", layout.N_INPUTS)
-        p = ca.SX.sym("p", layout.N_PARAMS)
-        h = ca.SX.sym("h")
-        fn = ca.Function("delay_rk4", [x, u, p, h], [rk4_expr(x, u, p, h, 1, True, model.spin_ccw)])
+        fn = rk4_variable_step_function("delay_rk4", model.spin_ccw)
         self._x = np.zeros(layout.N_STATES)
         self._u = np.zeros(layout.N_INPUTS)
         self._p = np.zeros(layout.N_PARAMS)

@@ -112,6 +112,17 @@ def continuous_dynamics(spin_ccw=DEFAULT_SPIN_CCW) -> ca.Function:
 
 
 @lru_cache(maxsize=None)
+def rk4_variable_step_function(name: str, spin_ccw=DEFAULT_SPIN_CCW) -> ca.Function:
+    """x_next = F(x, u, p, h): one RK4 step of length ``h`` (an input), quaternion renormalised.
+    For the onboard estimators that step by measured intervals (disturbance observer, delay
+    compensation); evaluate it through ``Function.buffer()`` on preallocated arrays."""
+    x = ca.SX.sym("x", layout.N_STATES)
+    u = ca.SX.sym("u", layout.N_INPUTS)
+    p = ca.SX.sym("p", layout.N_PARAMS)
+    h = ca.SX.sym("h")
+    return ca.Function(name, [x, u, p, h], [rk4_expr(x, u, p, h, 1, True, tuple(spin_ccw))])
+
+
 def rk4_step_function(dt_s: float, substeps: int = 1, spin_ccw=DEFAULT_SPIN_CCW) -> ca.Function:
     """x_next = F(x, u, p): one RK4 step, quaternion renormalised. For the simulator."""
     x = ca.SX.sym("x", layout.N_STATES)

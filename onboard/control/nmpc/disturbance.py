@@ -18,13 +18,12 @@ from __future__ import annotations
 
 import math
 
-import casadi as ca
 import numpy as np
 
 from onboard.control.trajectories.flatness import allocation_matrices, inertia_matrices
 from onboard.model import layout
 from onboard.model.allocation import spin_signs
-from onboard.model.dynamics import DEFAULT_SPIN_CCW, rk4_expr
+from onboard.model.dynamics import DEFAULT_SPIN_CCW, rk4_variable_step_function
 
 
 class DisturbanceObserver:
@@ -40,11 +39,7 @@ class DisturbanceObserver:
         self.max_force_n = float(max_force_n)
         self.max_torque_nm = float(max_torque_nm)
         # One RK4 step with its length as an input, evaluated through a zero-copy buffer.
-        x = ca.SX.sym("x", layout.N_STATES)
-        u = ca.SX.sym("u", layout.N_INPUTS)
-        p = ca.SX.sym("p", layout.N_PARAMS)
-        h = ca.SX.sym("h")
-        self._fn = ca.Function("dob_rk4", [x, u, p, h], [rk4_expr(x, u, p, h, 1, True, tuple(spin_ccw))])
+        self._fn = rk4_variable_step_function("dob_rk4", spin_ccw)
         self._x, self._u = np.zeros(layout.N_STATES), np.zeros(layout.N_INPUTS)
         self._p, self._h, self._out = np.zeros(layout.N_PARAMS), np.zeros(1), np.zeros(layout.N_STATES)
         self._buf, self._eval = self._fn.buffer()
