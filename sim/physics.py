@@ -28,21 +28,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from onboard.frames import rotmat_from_quat  # pure math (one home); the physics here is the sim's own
 from sim.plant_types import GroundContact, PlantConfig, PlantState
 from sim.profile import PlantProfile
 
 GRAVITY_M_S2 = 9.81
 CORNER_SIGNS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])   # modules 1..4
 E_Z = np.array([0.0, 0.0, 1.0])
-
-
-def rot_from_quat(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def quat_rate(q: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -414,7 +406,7 @@ class RealisticPlant(GroundContact):
 
     def _xdot_numpy(self, x: np.ndarray, c: dict) -> np.ndarray:
         """Reference form of :meth:`_xdot_fast` in numpy (tests compare the two)."""
-        rot = rot_from_quat(x[6:10])
+        rot = rotmat_from_quat(x[6:10])
         force, torque, _ = self._wrench(x, rot, c)
         w = x[10:13]
         inertia = c["inertia"]
@@ -436,7 +428,7 @@ class RealisticPlant(GroundContact):
     def wrench_body(self, x: np.ndarray, omega_rotor: np.ndarray, size_m: float):
         """(force_flu_n, torque_flu_nm) on the body at state x, rotor speeds and size."""
         c = self._step_constants(np.asarray(omega_rotor, float), size_m, 0.0)
-        f, tq, _ = self._wrench(np.asarray(x, float), rot_from_quat(x[6:10]), c)
+        f, tq, _ = self._wrench(np.asarray(x, float), rotmat_from_quat(x[6:10]), c)
         return f, tq
 
     # ------------------------------------------------------------------------ step
@@ -477,7 +469,7 @@ class RealisticPlant(GroundContact):
         v_before = self.x[3:6].copy()
         c = self._step_constants(omega_mid, self.size_m, self.size_rate_m_s)
         if self.on_ground:
-            rot = rot_from_quat(self.x[6:10])
+            rot = rotmat_from_quat(self.x[6:10])
             force, _, _ = self._wrench(self.x, rot, c)
             if rot[2] @ force <= c["mass"] * GRAVITY_M_S2:
                 self._rest_on_ground()

@@ -25,7 +25,9 @@ BODIES = {
 }
 NAMES = re.compile(r"^_?(quat_to_rot(mat)?|rot(mat)?_from_quat|rot_?z|yaw_of|yaw_from_quat|quat_from_yaw|yaw_quat)$")
 # The symbolic (CasADi) rotation of the NMPC's model cannot call numpy; pinned below instead.
-SYMBOLIC = {("onboard/model/dynamics.py", "quat_to_rot")}
+# The realistic plant's derivative unrolls the rotation into plain floats for speed (500 Hz in
+# real time); tests/sim compare it with the numpy path (_wrench), which uses the one home.
+SYMBOLIC = {("onboard/model/dynamics.py", "quat_to_rot"), ("sim/physics.py", "_xdot_fast")}
 
 
 def product_modules():
