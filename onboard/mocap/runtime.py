@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 
@@ -83,6 +84,27 @@ class MocapStatePort:
             self._last_trusted = est
             return est
         return self._last_trusted    # mocap lost/frozen: the estimate ages → state dropout
+
+    def wait_state(self, newer_than_s: float, timeout_s: float) -> StateEstimate | None:
+        """The loop's pacing call: a state newer than ``newer_than_s`` within ``timeout_s``, else
+        None — gated like :meth:`latest_state` (while the mocap is lost no new state comes)."""
+        deadline = time.monotonic() + timeout_s
+        if self._fusion is not None:
+            while True:
+                st = self.latest_state()
+                if st is not None and st.t_rx_s > newer_than_s:
+                    return st
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                time.sleep(min(0.002, remaining))
+        est = self._inner.wait_state(newer_than_s, timeout_s)
+        if est is None or not self._cfg.gate_state or self._fwd.healthy():
+            if est is not None:
+                self._last_trusted = est
+            return est
+        time.sleep(max(0.0, deadline - time.monotonic()))   # nothing trusted arrives: wait it out
+        return None
 
     def stats(self) -> dict:
         s = self._inner.stats()

@@ -83,3 +83,20 @@ def test_that_the_parameters_that_keep_the_mocap_out_of_the_estimator_are_named(
     assert vision_fusion_problems(AutopilotInfo("px4", (1, 15, 4), params={"EKF2_EV_CTRL": 15.0})) == []
     ardupilot = AutopilotInfo("ardupilot", (4, 5, 7), params={"VISO_TYPE": 0.0, "EK3_SRC1_POSXY": 3.0})
     assert [p.split()[0] for p in vision_fusion_problems(ardupilot)] == ["VISO_TYPE", "EK3_SRC1_POSXY"]
+
+
+def test_that_wait_state_is_gated_too_while_the_mocap_is_lost():
+    import time
+
+    cfg = MocapSection(enabled=True, lost_after_s=0.3)
+    fwd = MocapForwarder(cfg, _Link(), source=_Source())
+    inner = _Port()
+    inner.wait_state = lambda newer, timeout: inner.latest_state()      # always a fresh one
+    port = MocapStatePort(inner, fwd, cfg, None)
+    now = time.monotonic()
+    fwd._on_sample(sample(1, now, [0, 0, 1]))
+    inner.t = now
+    assert port.wait_state(now - 1.0, 0.05).t_rx_s == now
+    fwd._on_sample(sample(2, now + 0.01, [0, 0, 1], tracked=False))
+    t0 = time.monotonic()
+    assert port.wait_state(now, 0.05) is None and time.monotonic() - t0 >= 0.045   # waited, no busy loop
