@@ -108,6 +108,7 @@ def _build(job: Job):
     from onboard.control.nmpc import NmpcConfig, StageParamProvider
     from onboard.control.trajectories import Figure8, PeriodicMorph, ReferenceBuilder
     from onboard.model import VehicleModel
+    from onboard.service.config import ControlSection
     from sim.plant import PlantConfig
 
     model = VehicleModel.default()
@@ -120,8 +121,9 @@ def _build(job: Job):
     builder = ReferenceBuilder(model, traj, PeriodicMorph(period_s=4.0), cfg.horizon_steps, cfg.dt_s)
     plant_cfg = PlantConfig()
     mode = best.horizon if best else "frozen"
-    provider = StageParamProvider(model, cfg.horizon_steps, cfg.dt_s, mode, plant_cfg.servo_sigma_s,
-                                  plant_cfg.servo_max_rate_m_s)
+    servo = ControlSection()   # the controller's servo model (the service's defaults), never the plant's truth
+    provider = StageParamProvider(model, cfg.horizon_steps, cfg.dt_s, mode, servo.servo_sigma_s,
+                                  servo.servo_max_rate_m_s)
     if job.controller in ("nmpc", "best"):
         from onboard.control.nmpc.controller import NmpcController
         ctrl = NmpcController(cfg, model)

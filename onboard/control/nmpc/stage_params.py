@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -22,26 +23,27 @@ MODES = ("morph_aware", "frozen")
 RATE_SUBSTEPS = 10   # integration substeps per stage when the rate limit is active
 
 
+@dataclass(eq=False)
 class StageParamProvider:
     """Fills the (N+1, N_PARAMS) stage parameters the NMPC consumes."""
 
-    def __init__(self, vehicle: VehicleModel, horizon_steps: int = 20, dt_s: float = 0.05,
-                 mode: Mode = "morph_aware", servo_sigma_s: float = SERVO_MODEL.sigma_s,
-                 servo_max_rate_m_s: float | None = None, payload: Payload | None = None):
-        if mode not in MODES:
-            raise ConfigError(f"stage parameter mode must be one of {MODES}, got {mode!r}")
-        if not servo_sigma_s > 0:
-            raise ConfigError(f"servo_sigma_s must be > 0 s, got {servo_sigma_s!r}")
-        if servo_max_rate_m_s is not None and not servo_max_rate_m_s > 0:
-            raise ConfigError(f"servo_max_rate_m_s must be > 0 m/s or None, got {servo_max_rate_m_s!r}")
-        self.vehicle = vehicle
-        self.horizon_steps = horizon_steps
-        self.dt_s = dt_s
-        self.mode = mode
-        self.servo_sigma_s = servo_sigma_s
-        self.servo_max_rate_m_s = servo_max_rate_m_s
-        self._decay = math.exp(-dt_s / servo_sigma_s)
-        self.set_payload(payload)
+    vehicle: VehicleModel
+    horizon_steps: int = 20
+    dt_s: float = 0.05
+    mode: Mode = "morph_aware"
+    servo_sigma_s: float = SERVO_MODEL.sigma_s
+    servo_max_rate_m_s: float | None = None      # None: no rate limit
+    payload: Payload | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"stage parameter mode must be one of {MODES}, got {self.mode!r}")
+        if not self.servo_sigma_s > 0:
+            raise ConfigError(f"servo_sigma_s must be > 0 s, got {self.servo_sigma_s!r}")
+        if self.servo_max_rate_m_s is not None and not self.servo_max_rate_m_s > 0:
+            raise ConfigError(f"servo_max_rate_m_s must be > 0 m/s or None, got {self.servo_max_rate_m_s!r}")
+        self._decay = math.exp(-self.dt_s / self.servo_sigma_s)
+        self.set_payload(self.payload)
 
     def set_payload(self, payload: Payload | None) -> None:
         """A grasped (or released) object: mass and inertia change at once on every stage."""
