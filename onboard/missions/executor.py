@@ -138,7 +138,7 @@ class MissionExecutor:
         reason and nothing more is flown; as after an e-stop, missions are accepted again once the
         vehicle has been seen on the ground."""
         with self._lock:
-            t = self._now()
+            t = self.ctx.now()
             if self._state is MissionState.RUNNING or self._pending is not None:
                 self._finish(MissionState.FAILED, EventKind.MISSION_FAILED, f"crashed: {reason}", t)
             self._estopped = True
