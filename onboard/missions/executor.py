@@ -142,9 +142,9 @@ class MissionExecutor:
             if self._state is MissionState.RUNNING or self._pending is not None:
                 self._finish(MissionState.FAILED, EventKind.MISSION_FAILED, f"crashed: {reason}", t)
             self._estopped = True
-            self._estimator = None
-            if self._anchor is not None:
-                self._seg = self._idle_segment(grounded=True)
+            self.ctx.estimator = None
+            if self.ctx.anchor is not None:
+                self.ctx.seg = self._idle_segment(grounded=True)
         self._flush()
 
     def hold_here(self, snap: VehicleSnapshot | None = None) -> None:
