@@ -10,6 +10,7 @@ COMMANDS = {
     "bench": {
         "table3": "sim.bench.table3:run|Table III from physics: figure-8 tracking while morphing, realistic plant, N seeds",
         "tracking": "sim.bench.table3:run|alias of table3",
+        "morph": "sim.bench.morph:run|frozen vs morph-aware horizon: expand S->L after the slot, in a tight turn",
         "crosscheck": "sim.bench.crosscheck:run|the realistic plant against RotorPy (open and closed loop, 5 s)",
         "solver": "sim.bench.solver:run|NMPC / PID / LQR step-time distributions",
         "hil": "sim.bench.hil:run|60 s HIL flight: jitter, deadline misses, latency, CPU",

@@ -39,9 +39,9 @@ SPEEDS_M_S = (1.5, 2.0, 2.5)
 CONTROLLERS = ("pid", "lqr", "nmpc", "best")
 PAPER_CONTROLLERS = ("pid", "lqr", "nmpc")
 THRUST_MAX_N = 6.5
-# The figure-8's length: the most-loaded rotor of the NMPC just reaches 6.5 N at 2.5 m/s in the
+# The figure-8 (2.4 x 1.2 m): the most-loaded rotor of the NMPC just reaches 6.5 N at 2.5 m/s in the
 # realistic profile (docs/sim.md: the sweep of lengths).
-FIG8_LENGTH_M = 3.0
+FIG8_LENGTH_M = 2.4
 SETTLE_S = 2.0          # hover at the start before the figure (observers converge, as in a real flight)
 BEST_CONFIG = Path(__file__).with_name("table3_best.toml")
 # Table III (real flights): average and max position error, m.

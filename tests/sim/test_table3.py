@@ -38,3 +38,11 @@ def test_that_table3_writes_the_issue_keys_and_reports_the_profile(run):
     assert len(data["paper"]) == 9
     for png in ("table3_paths.png", "table3_error.png", "table3_thrusts.png"):
         assert (root / png).stat().st_size > 10_000
+
+
+def test_that_the_nmpc_beats_both_paper_baselines_at_one_seed(run):
+    """The paper's NMPC < PID and < LQR. (PID > LQR, the rest of Table III's ranking, does not
+    hold in this simulator: LQR is ~10 % worse than PID at every speed; docs/sim.md.)"""
+    _, data = run
+    avg = {r["controller"]: r["avg_m"]["mean"] for r in data["rows"]}
+    assert avg["nmpc"] < 0.5 * min(avg["pid"], avg["lqr"]), avg
