@@ -1,9 +1,12 @@
 """``ringrotor-sim bench morph``: where predicting the morph must matter.
 
 The vehicle leaves the 0.40 m slot at S size at 2.5 m/s (the crossing point of the table3
-8-figure, 2.4 × 1.2 m, the plane at x = 0), and 0.2 s after the plane the servo expands the ring
-to L at full speed while the vehicle turns into the lobe (tight turn, the loaded rotor near
-6.5 N). Servo speeds: the DS3230's 0.08 m/s and 0.40 m/s (the paper's "faster servo").
+8-figure, 2.4 × 1.2 m, the plane at x = 0) and the servo expands the ring to L at full speed
+while the vehicle turns into the lobe (tight turn, the loaded rotor near 6.5 N), timed so the
+turn's peak angular acceleration falls mid-expansion: the 8's turn peaks 1.5 s after the
+crossing, so the expansion starts later than the issue's 0.2 s after the plane (never earlier):
+0.7 s at 0.08 m/s, 1.3 s at 0.40 m/s (``expansion_after_plane_s`` in the rows). Servo speeds:
+the DS3230's 0.08 m/s and 0.40 m/s (the paper's "faster servo").
 
 Two horizons of the same NMPC (Table II weights, disturbance observer, delay compensation: the
 best configuration of bench table3 apart from the horizon):
@@ -122,8 +125,15 @@ def fly(job: Job) -> dict:
                    ramp_s=min(3.0, 0.9 * np.pi / omega))
     # the plane: the 8's crossing at phase π (moving -x at v_max), then the lobe's tight turn
     t_plane = traj.ramp_s + (np.pi - traj._ramp_phase) / traj.omega_rad_s
-    t_expand = t_plane + EXPAND_AFTER_PLANE_S
     expand_s = (model.size_max_m - model.size_min_m) / job.servo_speed_m_s
+    # the turn's peak angular acceleration (reference body rates, at S) falls mid-expansion; the
+    # expansion never starts earlier than 0.2 s after the plane
+    from onboard.control.trajectories import ConstantSize
+    probe = ReferenceBuilder(model, traj, ConstantSize(model.size_min_m), 1, 0.01)
+    tt = np.arange(t_plane, t_plane + 2.0, 0.01)
+    rates = np.array([probe.build(t)[0].rate_flu_rad_s[0] for t in tt])
+    t_peak = float(tt[np.argmax(np.linalg.norm(np.gradient(rates, tt, axis=0), axis=1))])
+    t_expand = max(t_plane + EXPAND_AFTER_PLANE_S, t_peak - expand_s / 2)
     plan = _Plan(t_expand, model.size_min_m, model.size_max_m)
     provider = StageParamProvider(model, cfg.horizon_steps, cfg.dt_s, "frozen" if job.horizon == "frozen" else
                                   "morph_aware", SERVO_SIGMA_S, job.servo_speed_m_s)
@@ -160,16 +170,11 @@ def fly(job: Job) -> dict:
             if j is not None:
                 errs.append(float(np.linalg.norm(p[k] - lg.pos_enu_m[j])))
         pred[key] = float(np.mean(errs)) if errs else None
-    # when the reference's angular acceleration peaks, relative to mid-expansion
-    rates = lg.ref_rate_flu_rad_s
-    ang_acc = np.linalg.norm(np.gradient(rates, lg.t_s, axis=0), axis=1)
-    turn = (t >= t_plane) & (t <= t_plane + 1.5)
-    t_peak = float(t[turn][np.argmax(ang_acc[turn])]) if turn.any() else None
     return {"job": asdict(job), "crashed": bool(lg.crashed), "peak_err_m": float(err[win].max()),
             "avg_err_m": float(err[win].mean()), "saturated_steps": int(sat[win].sum()),
             "prediction_err_m": pred, "peak_thrust_n": float(lg.rotor_thrusts_n[win].max()),
-            "expansion_s": expand_s, "peak_ang_acc_minus_mid_expansion_s":
-                None if t_peak is None else t_peak - (t_expand + expand_s / 2)}
+            "expansion_s": expand_s, "expansion_after_plane_s": t_expand - t_plane,
+            "peak_ang_acc_minus_mid_expansion_s": t_peak - (t_expand + expand_s / 2)}
 
 
 def summarise(results: list[dict], profile_summary: dict) -> dict:
@@ -186,6 +191,7 @@ def summarise(results: list[dict], profile_summary: dict) -> dict:
                                                                 if r["prediction_err_m"][k] is not None]))
                                               for k in PRED_HORIZONS_S},
                          "peak_thrust_n": max(r["peak_thrust_n"] for r in rs), "expansion_s": rs[0]["expansion_s"],
+                         "expansion_after_plane_s": rs[0]["expansion_after_plane_s"],
                          "peak_ang_acc_minus_mid_expansion_s": rs[0]["peak_ang_acc_minus_mid_expansion_s"],
                          "seeds": sorted(r["job"]["seed"] for r in rs), "crashed": sum(r["crashed"] for r in rs)})
     goal = None

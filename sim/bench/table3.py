@@ -1,6 +1,6 @@
 """``ringrotor-sim bench table3``: the paper's Table III from the simulator's physics.
 
-The 8-figure (Gerono lemniscate, :data:`FIG8_LENGTH_M` × half that, 1.5 m high, one loop, ramps
+The 8-figure (Gerono lemniscate, :data:`FIG8_LENGTH_M` (2.4 m) × half that, 1.5 m high, one loop, ramps
 in and out) at v_max 1.5 / 2.0 / 2.5 m/s while constantly morphing L ↔ S (cosine, 4 s period),
 flown in the ``realistic`` profile by default (sim/profiles/realistic.toml: its own physics, the
 truth drawn per seed, mocap/gyro sensing and ~33 ms from sensor to actuator), over ``--seeds``
@@ -11,7 +11,8 @@ seeds (truth draw + noise), by:
 - ``lqr``: Faessler's body-rate LQR with Table II's weights, no observer;
 - ``nmpc``: Table II's NMPC, the current parameters frozen over the horizon, no observer;
 - ``best``: the project's best configuration, fixed in sim/bench/table3_best.toml (observer,
-  morph-aware horizon, delay compensation), chosen on seeds 100-109 and reported on 0-9.
+  morph-aware horizon, delay compensation); its free value is swept with ``--first-seed 100
+  --best-config FILE`` and it is reported on seeds 0..N-1 like the others.
 
 JSON: ``rows`` of {controller, v_max_m_s, avg_m {mean, sd}, max_m {mean, sd}, rms_m {mean, sd},
 saturated_frac, peak_thrust_n}, plus ``paper`` (Table III) and ``profile``. Plots:
@@ -99,6 +100,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--opt", default="-O3", help="gcc flags of the NMPC solver, e.g. --opt=-O1 (default -O3)")
     p.add_argument("--out", type=Path, default=None, help="JSON path (default results/bench_table3.json)")
     p.add_argument("--no-plot", action="store_true", help="skip the PNGs")
+    p.add_argument("--best-config", type=Path, default=BEST_CONFIG,
+                   help="the 'best' controller's config (default sim/bench/table3_best.toml)")
     # compatibility with `bench tracking` invocations
     p.add_argument("--quick", action="store_true", help="1.5 m/s only, 1 seed")
 
@@ -250,7 +253,7 @@ def summarise(results: list[dict], profile_summary: dict, args=None) -> dict:
             "trajectory": f"Gerono 8-figure {args.length_m} x {args.length_m / 2} m, 1.5 m high, {args.loops} loop(s)",
             "morph": "PeriodicMorph(period 4 s) L<->S, constantly", "settle_s": SETTLE_S,
             "seeds": f"{args.first_seed}..{args.first_seed + (1 if args.quick else args.seeds) - 1}",
-            "best": msgspec.structs.asdict(load_best()),
+            "best": msgspec.structs.asdict(load_best(args.best_config)),
             "error": "|p - p_ref| of the truth over the figure (ramps included), every 10 ms",
             "saturated_frac": "fraction of control steps with a rotor command at 6.5 N",
             "peak_thrust_n": "largest realised rotor thrust over the seeds",
@@ -294,7 +297,7 @@ def goals(rows: list[dict]) -> dict:
 def run(args: argparse.Namespace) -> int:
     say = (lambda msg: print(msg, file=sys.stderr, flush=True))
     profile = load_profile(args.profile)
-    best = load_best()
+    best = load_best(args.best_config)
     jobs = _jobs(args, best)
     if not args.json:
         print(f"bench table3: plant profile {profile.summary()}, {len(jobs)} flights", flush=True)
