@@ -207,7 +207,9 @@ def test_that_every_cli_verb_has_one_entry_format_and_its_own_functions():
         for verb in verbs(table):
             add_arguments, run = verb.load()   # "module:function|help", both functions exist
             assert verb.help and inspect.signature(run).parameters.keys() == {"args"}, verb
-            assert (verb.module, verb.function) not in seen, f"{verb.name}: a function serves two verbs"
+            # one function per verb; a second name for the same verb says so ("alias of table3")
+            assert (verb.module, verb.function) not in seen or verb.help.startswith("alias of "), \
+                f"{verb.name}: a function serves two verbs"
             seen.add((verb.module, verb.function))
     with pytest.raises(ValueError, match="is not 'package.module:function|help'"):
         Verb.parse("old", "groundstation.commands.fleet|list the vehicles")
