@@ -19,6 +19,7 @@ COMMANDS = {
         "loop": "sim.bench.loop:run|the onboard control loop alone in real time: latency, step time, misses",
         "uart": "sim.bench.uart:run|the onboard link on a baud-shaped pty vs UDP: load %, latency",
         "mocap": "sim.bench.mocap:run|mocap → ODOMETRY → the autopilot's EV fusion: latency, estimate error",
+        "gap": "sim.bench.gap:run|the paper's slot and hole over seeds, props included: collisions, clearance, tracking margin",
     },
 }
 

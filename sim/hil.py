@@ -73,11 +73,12 @@ def toml_dump(data: dict, prefix: str = "") -> str:
 class Proc:
     """A child process in its own group, output to a log file."""
 
-    def __init__(self, name: str, argv: list[str], log_path: Path, env: dict | None = None):
+    def __init__(self, name: str, argv: list[str], log_path: Path, env: dict | None = None,
+                 cwd: Path | None = None):
         self.name = name
         self.log_path = log_path
         self._log = open(log_path, "wb")
-        self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO_ROOT,
+        self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, cwd=cwd or REPO_ROOT,
                                      env={**os.environ, **(env or {})}, start_new_session=True)
 
     @property

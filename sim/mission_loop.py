@@ -1,6 +1,7 @@
-"""In-process closed loop for mission tests: executor → controller → plant + world, 100 Hz
-control, 500 Hz physics, faster than real time. Mirrors what the onboard loop does with the
-executor (snapshot in, reference window + stage parameters + size target + payload out)."""
+"""In-process closed loop for missions: executor → controller → plant + world, 100 Hz control,
+500 Hz physics, faster than real time. Mirrors what the onboard loop does with the executor
+(snapshot in, reference window + stage parameters + size target + payload out). Used by the
+mission tests and ``ringrotor-sim bench gap``."""
 from __future__ import annotations
 
 import math
@@ -27,7 +28,7 @@ class Flight:
     events: list[Event] = field(default_factory=list)
     replies: list[MissionReply] = field(default_factory=list)
     rows: dict = field(default_factory=lambda: {k: [] for k in
-                                                ("t", "p", "v", "rp", "L", "Lr", "u", "m_model", "grounded")})
+                                                ("t", "p", "v", "q", "rp", "ryaw", "L", "Lr", "u", "m_model", "grounded")})
 
     def arr(self, key: str) -> np.ndarray:
         return np.asarray(self.rows[key])
@@ -50,17 +51,21 @@ class Flight:
 class Sim:
     """One vehicle in one world; :meth:`run` steps it."""
 
-    def __init__(self, world: WorldConfig | str | None = None, start_pos_enu_m=(0.0, 0.0, 0.0),
+    def __init__(self, world: WorldConfig | str | None = None, start_pos_enu_m=None,
                  mismatch: Mismatch = Mismatch(), seed: int = 0, model: VehicleModel | None = None,
-                 pos_noise_m: float = 0.001, vel_noise_m_s: float = 0.005, controller=None):
+                 pos_noise_m: float = 0.001, vel_noise_m_s: float = 0.005, controller=None,
+                 limits: VehicleLimits | None = None):
         self.model = model or VehicleModel.default()
         cfg = load_world(world) if isinstance(world, str) else (
             world or WorldConfig(schema_version=1, name="empty"))
         self.world = World(cfg, self.model)
-        self.plant = self.world.make_plant(PlantConfig(mismatch=mismatch), initial_pos_enu_m=start_pos_enu_m)
+        start, yaw = self.world.start_pose(start_pos_enu_m)   # default: the world's [start]
+        self.world.check_start(start, yaw, self.model.size_max_m)
+        self.plant = self.world.make_plant(PlantConfig(mismatch=mismatch), initial_pos_enu_m=start)
+        self.plant.x[6:10] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
         self.flight = Flight(None, self.world, self.plant)
-        self.executor = MissionExecutor(self.model, VehicleLimits(), Geofence(), self.flight.events.append,
-                                        "sim-1")
+        self.executor = MissionExecutor(self.model, limits or VehicleLimits(), Geofence(),
+                                        self.flight.events.append, "sim-1")
         self.flight.executor = self.executor
         self.controller = controller or LeePidController(self.model)
         self.controller.reset()
@@ -103,7 +108,8 @@ class Sim:
                 self.world.step(self.plant)
             r = self.flight.rows
             s = self.plant.state()
-            for k, v in (("t", self.t_s), ("p", s.pos_enu_m), ("v", s.vel_enu_m_s), ("rp", window.pos_enu_m[0]),
+            for k, v in (("t", self.t_s), ("p", s.pos_enu_m), ("v", s.vel_enu_m_s), ("q", s.quat_wxyz),
+                         ("rp", window.pos_enu_m[0]), ("ryaw", float(window.yaw_rad[0])),
                          ("L", s.size_m), ("Lr", window.size_m[0]), ("u", self.plant.thrust_cmd_n.copy()),
                          ("m_model", snap.mass_kg_model), ("grounded", self.executor.is_grounded())):
                 r[k].append(v)

@@ -34,6 +34,61 @@ class VehicleLimits:
     morph_rate_m_s: float = 0.05  # size change rate of the servo (placeholder)
     max_steps: int = 200
     max_hold_s: float = 600.0
+    # Gap margins from measured tracking (docs/missions.md, "Gap margins"). At a crossing at speed
+    # v the lateral (and vertical) tracking error is sigma(v) = gap_lateral_sigma_m +
+    # gap_lateral_sigma_per_m_s * v (1 sigma, RMS incl. bias), the yaw error gap_yaw_sigma_rad.
+    # Measured with `ringrotor-sim bench gap --seeds 10 --json` ("lateral_error", "fit"); figures
+    # of the simulator named in docs/missions.md. Per side a crossing needs gap_clearance_m / 2 +
+    # k sigma(v) (k = gap_margin_k_sigma) beside the footprint size * (cos a + sin a), a = the
+    # yaw offset from the opening's axes + k sigma_yaw. Slower than gap_min_speed_m_s: rejected.
+    gap_lateral_sigma_m: float = 0.0025
+    gap_lateral_sigma_per_m_s: float = 0.0025
+    gap_yaw_sigma_rad: float = 0.003
+    gap_margin_k_sigma: float = 3.0
+    gap_min_speed_m_s: float = 0.2
+
+    def gap_tracking_margin_m(self, speed_m_s: float) -> float:
+        """k sigma of the lateral tracking error at a crossing speed."""
+        return self.gap_margin_k_sigma * (self.gap_lateral_sigma_m + self.gap_lateral_sigma_per_m_s * abs(speed_m_s))
+
+    def gap_margin_per_side_m(self, speed_m_s: float) -> float:
+        return self.gap_clearance_m / 2 + self.gap_tracking_margin_m(speed_m_s)
+
+    def gap_footprint_m(self, size_m: float, yaw_offset_rad: float = 0.0) -> float:
+        """Extent of the square ring (props inside it) across an opening's axis at a yaw offset
+        from it, with the yaw error (k sigma) added."""
+        a = min(abs(yaw_offset_rad) + self.gap_margin_k_sigma * self.gap_yaw_sigma_rad, math.pi / 4)
+        return size_m * (math.cos(a) + math.sin(a))
+
+    def gap_max_pass_size_m(self, across_m: float, speed_m_s: float, yaw_offset_rad: float = 0.0) -> float:
+        """The largest size that clears an opening ``across_m`` wide at a speed (may be < S)."""
+        return (across_m - 2 * self.gap_margin_per_side_m(speed_m_s)) / self.gap_footprint_m(1.0, yaw_offset_rad)
+
+    def gap_max_speed_m_s(self, across_m: float, size_m: float, yaw_offset_rad: float = 0.0) -> float:
+        """The fastest crossing at which ``size_m`` clears the opening (-inf: not even at rest)."""
+        free = (across_m - self.gap_footprint_m(size_m, yaw_offset_rad)) / 2 - self.gap_clearance_m / 2
+        free = free / self.gap_margin_k_sigma - self.gap_lateral_sigma_m
+        if free < 0:
+            return -math.inf
+        return math.inf if self.gap_lateral_sigma_per_m_s <= 0 else free / self.gap_lateral_sigma_per_m_s
+
+    def gap_shortfall(self, across_m: float, size_m: float, speed_m_s: float,
+                      yaw_offset_rad: float = 0.0, what: str = "opening") -> str | None:
+        """Why ``size_m`` at ``speed_m_s`` does not clear the opening, naming the numbers; None if it does."""
+        foot = self.gap_footprint_m(size_m, yaw_offset_rad)
+        side = (across_m - foot) / 2
+        need = self.gap_margin_per_side_m(speed_m_s)
+        if side >= need - 1e-9:
+            return None
+        k = self.gap_margin_k_sigma
+        yaw = math.degrees(abs(yaw_offset_rad) + k * self.gap_yaw_sigma_rad)
+        v_max = self.gap_max_speed_m_s(across_m, size_m, yaw_offset_rad)
+        hint = (f"cross at <= {math.floor(v_max * 20) / 20:.2f} m/s" if v_max >= self.gap_min_speed_m_s
+                else f"no speed >= {self.gap_min_speed_m_s:g} m/s clears it")
+        return (f"size {size_m:.3f} m (footprint {foot:.3f} m at yaw offset {yaw:.1f}° incl. {k:g} sigma) "
+                f"leaves {side * 1000:.0f} mm per side of the {across_m:g} m {what}; at {speed_m_s:g} m/s it "
+                f"needs {self.gap_clearance_m / 2 * 1000:.0f} mm + {k:g} sigma tracking "
+                f"{self.gap_tracking_margin_m(speed_m_s) * 1000:.0f} mm = {need * 1000:.0f} mm: {hint}")
 
     @property
     def max_payload_kg(self) -> float:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 import msgspec
 
 from onboard.interface.catalogue import PayloadObject, default_catalogue
+from onboard.interface.gaps import choose_gap_crossing
 from onboard.interface.limits import Geofence, VehicleLimits
 from onboard.interface.schemas import (
     MAX_MISSION_BYTES, Abort, CrossGap, Figure8, Goto, Grasp, Hold, Land, Mission, Morph, Release, Takeoff,
@@ -273,31 +274,30 @@ class _Checker:
             self.bad(f"approach_m {s.approach_m:g} must be at least 0.2 m")
         n = tuple(x / n_norm for x in s.normal_enu)
         vertical = abs(n[2]) > math.cos(math.radians(45))
-        # The ring's footprint must clear the opening's horizontal extent(s); its height the rest.
+        # The ring's footprint (props inside it) must clear the opening's horizontal extent(s) by
+        # the tracking margin at the crossing speed (VehicleLimits.gap_*); its height the rest.
         across = min(s.width_m, s.height_m) if vertical else s.width_m
-        c = lim.gap_clearance_m
-        if across < lim.size_min_m + c:
-            self.bad(f"opening {across:g} m is narrower than S size {lim.size_min_m:g} m "
-                     f"+ clearance {c:g} m")
-        if not vertical and s.height_m < lim.height_m + c:
-            self.bad(f"opening height {s.height_m:g} m is lower than the vehicle's "
-                     f"{lim.height_m:g} m + clearance {c:g} m")
         pass_size = s.pass_size_m
         if ctx.payload_attached:
             if pass_size is not None and abs(pass_size - ctx.size_m) > 1e-3:
                 self.bad("the size cannot change while holding a payload (use release)")
             pass_size = ctx.size_m
-        if pass_size is None:
-            pass_size = min(lim.size_max_m, across - c)
-        elif self.size("pass_size_m", pass_size) and pass_size + c > across:
-            self.bad(f"pass_size_m {pass_size:g} m + clearance {c:g} m does not fit the "
-                     f"{across:g} m opening")
+        elif pass_size is not None and not self.size("pass_size_m", pass_size):
+            pass_size = None
+        speed = s.speed_m_s
+        if math.isfinite(s.speed_m_s) and s.speed_m_s > 0:
+            choice = _gap_choice(s, lim, pass_size)
+            if choice.reason is not None:
+                self.bad(choice.reason)
+            pass_size, speed = choice.pass_size_m, max(choice.speed_m_s, lim.gap_min_speed_m_s)
+        elif pass_size is None:
+            pass_size = lim.size_min_m
         entry = tuple(p - s.approach_m * k for p, k in zip(s.centre_enu_m, n))
         exit_ = tuple(p + s.approach_m * k for p, k in zip(s.centre_enu_m, n))
         self.in_fence("gap entry point", entry)
         self.in_fence("gap exit point", exit_)
         d = _dist(ctx.pos_enu_m, entry) + 2 * s.approach_m
-        t = max(d / _pos(s.speed_m_s) + 1.0, self.morph_s(pass_size) * 2)
+        t = max(d / _pos(speed) + 1.0, self.morph_s(pass_size) * 2)
         self.advance(t, pos_enu_m=exit_)
 
     def _resolve_object(self, s: Grasp) -> tuple[Vec3 | None, float | None]:
@@ -371,3 +371,8 @@ def _pos(v: float) -> float:
 
 def _fmt(p) -> str:
     return "(" + ", ".join(f"{x:g}" for x in p) + ")"
+
+
+def _gap_choice(step: CrossGap, lim: VehicleLimits, pass_size_m: float | None):
+    """The planner's own choice (onboard/interface/gaps.py), with the size the mission fixes."""
+    return choose_gap_crossing(msgspec.structs.replace(step, pass_size_m=pass_size_m), lim)

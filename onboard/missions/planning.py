@@ -16,6 +16,9 @@ from onboard.control.trajectories.minsnap import MinSnapTrajectory
 from onboard.control.trajectories.segments import Goto, Hold, Sequence
 from onboard.control.trajectories.smoothstep import smoothstep_integral
 from onboard.control.trajectories.template import Trajectory, as_times
+from onboard.interface.gaps import (  # noqa: F401 - re-exported for the executor
+    GapChoice, GapGeometry, choose_gap_crossing, gap_geometry, gap_yaw_offset_rad,
+)
 from onboard.interface.limits import VehicleLimits
 from onboard.interface.schemas import CrossGap
 from onboard.servo.model import SERVO_MODEL
@@ -153,29 +156,8 @@ def limits_from_model(model, limits: VehicleLimits, servo: ServoPlanModel) -> Ve
 
 
 # ----------------------------------------------------------------------------- gap
-@dataclass(frozen=True)
-class GapGeometry:
-    normal: np.ndarray   # unit crossing direction
-    vertical: bool       # a frame lying flat, crossed up or down
-    across_m: float      # the opening's extent the ring's footprint must clear
-
-
-def gap_geometry(step: CrossGap) -> GapGeometry:
-    n = np.asarray(step.normal_enu, dtype=float)
-    n = n / np.linalg.norm(n)
-    vertical = abs(n[2]) > math.cos(math.radians(45))
-    across = min(step.width_m, step.height_m) if vertical else step.width_m
-    return GapGeometry(n, vertical, float(across))
-
-
-def gap_pass_size_m(step: CrossGap, limits: VehicleLimits, holding_size_m: float | None = None) -> float:
-    """The size used through the opening: the step's, the held size with a payload, or the
-    largest that clears it with ``limits.gap_clearance_m`` (validation rejects what cannot)."""
-    if holding_size_m is not None:
-        return holding_size_m
-    if step.pass_size_m is not None:
-        return step.pass_size_m
-    return min(limits.size_max_m, gap_geometry(step).across_m - limits.gap_clearance_m)
+# Geometry and the margin rule live in onboard/interface/gaps.py (the ground station's check
+# uses them too, without the planner's dependencies).
 
 
 @dataclass(frozen=True)
@@ -208,18 +190,23 @@ class GapPlan:
 def plan_gap(step: CrossGap, start_enu_m, yaw_rad: float, size0_m: float, pass_size_m: float,
              servo: ServoPlanModel, *, ready_m: float, cruise_half_m: float, size_tol_m: float,
              transit_speed_m_s: float, a_max_m_s2: float, brake_a_m_s2: float, size_max_m: float,
-             ) -> GapPlan:
+             yaw_cross_rad: float | None = None) -> GapPlan:
     """Fly to the entry point, accelerate along the normal, cross at constant speed with the
     pass size reached ``ready_m`` before the plane, decelerate to rest ``approach_m`` after it;
     restore ``size0_m`` once the ring is ``ready_m`` past the plane."""
     geo = gap_geometry(step)
-    n, v, c = geo.normal, step.speed_m_s, np.asarray(step.centre_enu_m, dtype=float)
+    n, v, c = np.asarray(geo.normal), step.speed_m_s, np.asarray(step.centre_enu_m, dtype=float)
     tm = gap_timing(step, cruise_half_m)
     entry, exit_ = c - step.approach_m * n, c + step.approach_m * n
     a_pt, b_pt = c - cruise_half_m * n, c + cruise_half_m * n
-    yaw = [yaw_rad, yaw_rad]
-    goto = Goto(start_enu_m, entry, v_max_m_s=transit_speed_m_s, a_max_m_s2=a_max_m_s2, yaw_start_rad=yaw_rad)
-    t_goto = goto.duration_s if np.linalg.norm(entry - np.asarray(start_enu_m)) > 1e-3 else 0.0
+    # yaw_cross_rad: the yaw through the opening, reached on the way to the entry
+    yc = yaw_rad if yaw_cross_rad is None else yaw_cross_rad
+    yaw = [yc, yc]
+    goto = Goto(start_enu_m, entry, v_max_m_s=transit_speed_m_s, a_max_m_s2=a_max_m_s2, yaw_start_rad=yaw_rad,
+                yaw_goal_rad=yc)
+    turn = abs((yc - yaw_rad + math.pi) % (2 * math.pi) - math.pi) > 1e-3
+    t_goto = goto.duration_s if np.linalg.norm(entry - np.asarray(start_enu_m)) > 1e-3 or turn else 0.0
+    yaw_rad = yc
     t_cruise = 2 * cruise_half_m / v
     t_ready_rel = tm.accel_s + (cruise_half_m - ready_m) / v  # from the start of the acceleration
     delta = pass_size_m - size0_m

@@ -53,13 +53,36 @@ def test_that_validation_reports_every_reason_at_once():
         assert needle in joined
 
 
-def test_that_the_gap_limit_is_s_size_plus_the_clearance():
+def test_that_the_gap_limit_is_s_size_plus_the_tracking_margin_at_the_slowest_crossing():
     lim = VehicleLimits()
-    edge = lim.size_min_m + lim.gap_clearance_m
+    # S size with the yaw error, plus per side the fixed clearance and k sigma at the slowest speed
+    edge = lim.gap_footprint_m(lim.size_min_m) + 2 * lim.gap_margin_per_side_m(lim.gap_min_speed_m_s)
+    assert edge > lim.size_min_m + lim.gap_clearance_m   # the tracking error is counted
     assert validate_mission(Mission("ok", [gap(edge + 0.001)]), context=AIRBORNE) == []
     assert validate_mission(Mission("no", [gap(edge - 0.001)]), context=AIRBORNE)
     too_big = validate_mission(Mission("no", [gap(0.40, pass_size_m=0.38)]), context=AIRBORNE)
     assert any("does not fit" in r for r in too_big)
+
+
+def test_that_a_crossing_that_cannot_clear_the_tracking_margin_is_rejected_naming_the_numbers():
+    lim = VehicleLimits()
+    reasons = validate_mission(Mission("no", [gap(0.30)]), context=AIRBORNE)
+    assert len(reasons) == 1, reasons
+    r = reasons[0]
+    side = (0.30 - lim.gap_footprint_m(lim.size_min_m)) / 2
+    need = lim.gap_margin_per_side_m(1.0)
+    for number in ("0.3 m opening", "S size 0.284 m", f"leaves {side * 1000:.0f} mm per side",
+                   "at 1 m/s", f"needs {lim.gap_clearance_m / 2 * 1000:.0f} mm",
+                   f"{lim.gap_margin_k_sigma:g} sigma tracking {lim.gap_tracking_margin_m(1.0) * 1000:.0f} mm",
+                   f"= {need * 1000:.0f} mm", "no speed >= 0.2 m/s"):
+        assert number in r, (number, r)
+    # A size that fits only slower is flown slower, not rejected.
+    size = math.floor(lim.gap_max_pass_size_m(0.40, 1.5) * 1000) / 1000
+    fast = CrossGap((1.0, 0.0, 1.0), (1.0, 0.0, 0.0), 0.40, 0.6, 2.5, pass_size_m=size)
+    v_fit = lim.gap_max_speed_m_s(0.40, size)
+    assert 1.5 <= v_fit < 1.6, v_fit
+    assert validate_mission(Mission("slow", [fast]), context=MissionContext(
+        pos_enu_m=(-2.0, 0.0, 1.0), airborne=True)) == []
 
 
 def test_that_the_max_payload_keeps_thrust_to_weight_above_1_3():

@@ -128,3 +128,21 @@ def test_that_the_mavsdk_safety_link_lands_and_kills_while_the_onboard_service_f
         rig.stop_service()
         events = [e["kind"] for e in rig.service_status()["events"]]
     assert "override" in events
+
+
+def test_that_flying_into_a_wall_crashes_the_vehicle_and_fails_the_mission_with_the_reason(tmp_path):
+    # From the world's start (2 m before the wall), straight into the wall below the slot.
+    into_wall = tmp_path / "into_wall.toml"
+    into_wall.write_text('schema_version = 1\nmission_id = "into-wall"\n'
+                         '[[steps]]\ntype = "takeoff"\naltitude_m = 0.5\n'
+                         '[[steps]]\ntype = "goto"\npos_enu_m = [0.5, 0.0, 0.5]\nspeed_m_s = 1.0\n')
+    with HilRig(RigConfig(workdir=tmp_path / "rig", world="gap_horizontal", servo_board="shared-lib")) as rig:
+        res = rig.gs("mission", "run", "rr1", str(into_wall), "--timeout-s", "5")
+        st = rig.sim_status()
+    text = res.stdout + res.stderr
+    assert res.returncode == 1, text
+    assert "failed (crashed: collision: gap slot (ring)" in text, text
+    assert st["crashed"] and "collision: gap slot" in st["crash_reason"] and not st["armed"]
+    assert st["start_enu_m"][:2] == [-2.0, 0.0]          # the world's [start]
+    first = st["world"]["collision_log"][0]
+    assert first["what"] == "gap slot" and first["pos_enu_m"][0] < -0.2   # the front edge at the wall

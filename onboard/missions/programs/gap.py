@@ -2,29 +2,47 @@
 at the commit point that the servo follows the plan (else brake before the wall)."""
 from __future__ import annotations
 
+import logging
+
+import msgspec
 import numpy as np
 
 from onboard.interface.schemas import CrossGap
-from onboard.missions.context import ProgramContext, Segment
-from onboard.missions.planning import gap_pass_size_m, plan_gap
+from onboard.missions.context import MissionFailed, ProgramContext, Segment
+from onboard.missions.planning import choose_gap_crossing, gap_yaw_offset_rad, plan_gap
 from onboard.missions.programs import program
+
+log = logging.getLogger(__name__)
 
 
 @program(CrossGap)
 def cross_gap(ctx: ProgramContext, s: CrossGap):
     a, cfg = ctx.anchor, ctx.cfg
     holding = ctx.payload_contact_m if ctx.payload is not None else None
-    pass_size = gap_pass_size_m(s, ctx.limits, holding)
+    # The ring turns to the opening's axes on the way to the entry (a square: at most 45°); the
+    # margins then hold the yaw error only. Pass size and speed come from the expected tracking
+    # error at the crossing speed (VehicleLimits.gap_*, onboard/interface/gaps.py).
+    yaw_cross = a.yaw_rad - gap_yaw_offset_rad(s, a.yaw_rad)
+    choice = choose_gap_crossing(s, ctx.limits, 0.0, holding)
+    if choice.reason is not None:
+        raise MissionFailed(f"cross_gap: {choice.reason}")
+    pass_size = choice.pass_size_m
+    if choice.speed_m_s < s.speed_m_s:
+        log.info("cross_gap: %.2f m/s instead of %.2f m/s: the tracking margin at that speed",
+                 choice.speed_m_s, s.speed_m_s)
+        s = msgspec.structs.replace(s, speed_m_s=choice.speed_m_s)
     # Aim a tolerance below the pass size so the measured size is <= it at the ready point;
     # holding a payload the size stays (L_ref keeps squeezing below the contact size).
     aim = max(pass_size - cfg.size_tol_m, ctx.model.size_min_m) if holding is None else a.size_m
     plan = plan_gap(s, a.pos_enu_m, a.yaw_rad, a.size_m, aim, cfg.servo, ready_m=cfg.gap_ready_m,
                     cruise_half_m=cfg.gap_cruise_half_m, size_tol_m=cfg.size_tol_m,
                     transit_speed_m_s=ctx.limits.transit_speed_m_s, a_max_m_s2=cfg.a_max_m_s2,
-                    brake_a_m_s2=cfg.brake_a_m_s2, size_max_m=max(a.size_m, aim))
+                    brake_a_m_s2=cfg.brake_a_m_s2, size_max_m=max(a.size_m, aim), yaw_cross_rad=yaw_cross)
     t_grid = np.arange(0.0, plan.trajectory.duration_s + 1.0, 0.01)
     predicted = cfg.servo.predict(plan.size, a.size_m, t_grid)
-    record: dict = {"pass_size_m": round(pass_size, 4), "commanded_size_m": round(aim, 4)}
+    record: dict = {"pass_size_m": round(pass_size, 4), "commanded_size_m": round(aim, 4),
+                    "speed_m_s": s.speed_m_s, "yaw_rad": round(yaw_cross, 4),
+                    "margin_per_side_m": round(ctx.limits.gap_margin_per_side_m(s.speed_m_s), 4)}
 
     def monitor(seg, snap, t_rel):
         # Past the commit point the servo must follow the plan, or we brake before the wall.
