@@ -273,8 +273,11 @@ def prop_discs(pos_enu_m, rot: np.ndarray, model: VehicleModel, size_m: float,
 
 
 def disc_rim_points(d: PropDisc, rot: np.ndarray) -> np.ndarray:
-    """Points (48, 3) on the disc's edge (``rot``: the vehicle's rotation, the disc's plane axes)."""
-    return d.centre + d.radius_m * _CIRCLE_CS @ rot.T
+    """Points (96, 3) on the blade volume's two rim circles, at ± half the blade height
+    (``rot``: the vehicle's rotation, the disc's plane axes)."""
+    ring = d.radius_m * _CIRCLE_CS @ rot.T
+    up = d.half_thickness_m * rot[:, 2]
+    return np.concatenate([d.centre + ring + up, d.centre + ring - up])
 
 
 def disc_distance(points: np.ndarray, d: PropDisc) -> np.ndarray:
@@ -340,9 +343,8 @@ def footprint_clearance(rim: list[Obb], props: list[PropDisc], rot: np.ndarray,
     if len(near):
         best = min(best, float(_box_sd(near, rim).min()))
     if props:
-        pts = np.stack([disc_rim_points(d, rot) for d in props])            # (4, 48, 3)
+        pts = np.stack([disc_rim_points(d, rot) for d in props])            # (4, 96, 3)
         sd = _box_sd(pts.reshape(-1, 3), solids).min(axis=0).reshape(len(props), -1).min(axis=1)
-        sd = sd - np.array([d.half_thickness_m for d in props])
         if len(near):
             sd = np.minimum(sd, _disc_d(near, props).min(axis=1))
         k = int(np.argmin(sd))
@@ -627,7 +629,7 @@ class World:
                     self._collide(s, f"object {o.name}")
                 else:
                     hit = [k for k, d in enumerate(props) if float(
-                        signed_distance(disc_rim_points(d, rot), box).min()) <= d.half_thickness_m]
+                        signed_distance(disc_rim_points(d, rot), box).min()) <= 0.0]
                     if hit:
                         self._collide(s, f"object {o.name}", f"prop {hit[0] + 1}")
         self._floor_step(plant, s, rot, rim, props)

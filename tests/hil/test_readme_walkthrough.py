@@ -38,6 +38,8 @@ def walkthrough_commands(readme: Path) -> list[str]:
 
 def _port_taken(kind: int, port: int) -> bool:
     with socket.socket(socket.AF_INET, kind) as s:
+        if kind == socket.SOCK_STREAM:   # a listener's TIME_WAIT leftovers do not block a new one
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind(("127.0.0.1", port))
         except OSError:
@@ -72,9 +74,19 @@ def test_that_the_readme_walkthrough_run_as_written_completes_the_gap_mission_wi
                     assert servers[-1].alive(), servers[-1].output()
                 continue
             if cmd.startswith("ringrotor-gs watch"):
-                cmd = f"timeout -s INT 3 {cmd}"
-            results[cmd] = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, env={**os.environ, **env},
-                                          capture_output=True, text=True, timeout=240)
+                cmd = f"timeout -s INT 10 {cmd}"
+
+            def shell(cmd=cmd):
+                return subprocess.run(["bash", "-c", cmd], cwd=tmp_path, env={**os.environ, **env},
+                                      capture_output=True, text=True, timeout=240)
+
+            results[cmd] = shell()
+            if cmd.endswith("fleet"):   # as a user would: again until the vehicle reports telemetry
+                deadline = time.monotonic() + 90.0
+                while "no telemetry yet" in results[cmd].stdout + "no telemetry yet" * (
+                        "rr1" not in results[cmd].stdout) and time.monotonic() < deadline:
+                    time.sleep(1.0)
+                    results[cmd] = shell()
             if " mission run " in cmd:
                 time.sleep(1.0)   # the sim's status file refreshes every 0.2 s
         status = json.loads((tmp_path / "st.json").read_text())

@@ -5,9 +5,12 @@ figures (clearance, payload-estimate error, thrusts before/after the grasp).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
+from onboard.interface.limits import VehicleLimits
 from onboard.interface.missionfile import load_mission_file
 from onboard.interface.schemas import (
     CrossGap, Event, Goto, Grasp, Hold, Mission, MissionState, Takeoff, decode, encode,
@@ -17,6 +20,8 @@ from onboard.model import GRAVITY_M_S2
 from sim.mission_loop import Sim
 
 G = GRAVITY_M_S2
+LIMITS = VehicleLimits()
+PASS_AT_1_M_S = math.floor(LIMITS.gap_max_pass_size_m(0.40, 1.0) * 1000 + 1e-6) / 1000   # 0.336 m
 M_VEHICLE = 1.665
 M_BOX = 0.20
 
@@ -44,17 +49,20 @@ def test_that_the_gap_is_crossed_without_collision_after_shrinking_before_the_pl
     assert sim.executor.status().state is MissionState.COMPLETED
     assert sim.world.collisions == []
     done = f.event("step_done", step="cross_gap")
-    assert done.data["pass_size_m"] == pytest.approx(0.37)  # 0.40 − 0.03 clearance
+    # 0.40 m less, per side, the fixed 15 mm and 3 sigma of the configured tracking error at 1 m/s
+    assert done.data["pass_size_m"] == pytest.approx(PASS_AT_1_M_S, abs=1e-9)
+    assert done.data["margin_per_side_m"] == pytest.approx(LIMITS.gap_margin_per_side_m(1.0), abs=1e-4)
     x, size = f.arr("p")[:, 0], f.arr("L")
     assert size[0] == pytest.approx(0.414)
     first_near = np.argmax(x >= -0.30)  # 0.3 m before the plane
-    assert size[first_near] <= 0.37
-    assert size[(x >= -0.30) & (x <= 0.0)].max() <= 0.37
+    assert size[first_near] <= PASS_AT_1_M_S
+    assert size[(x >= -0.30) & (x <= 0.0)].max() <= PASS_AT_1_M_S
     clearance = sim.world.gap_records["slot"].min_clearance_m
     print(f"\nhorizontal gap 0.40 m: pass size {done.data['pass_size_m']} m, size 0.3 m before the plane "
           f"{size[first_near]:.4f} m, at the plane {done.data['size_at_plane_m']} m, "
           f"smallest clearance {clearance * 1000:.1f} mm")
-    assert 0.0 < clearance < 0.02
+    # at least the fixed clearance, at most what the pass size leaves
+    assert LIMITS.gap_clearance_m / 2 < clearance < (0.40 - PASS_AT_1_M_S) / 2 + 0.001
 
 
 def test_that_the_gap_is_passed_at_constant_speed_and_the_size_restored(gap_flight):
@@ -84,11 +92,11 @@ def test_that_the_nmpc_crosses_the_gap_too(tmp_path_factory):
     err = np.abs(f.arr("p")[:, 1:] - f.arr("rp")[:, 1:])[np.abs(f.arr("p")[:, 0]) < 0.4].max()
     print(f"\nNMPC, horizontal gap: smallest clearance {clearance * 1000:.1f} mm, "
           f"largest lateral/vertical error in the gap {err * 1000:.1f} mm")
-    # Deterministic flight (2 runs identical): clearance 16.2 mm, error 0.3 mm. The ring passes at
-    # the planned 0.37 m (15 mm a side): not touching (> half the measured) and not shrunk far
-    # below the pass size (S size would leave 58 mm); the error within 2x the measured.
-    assert f.event("step_done", step="cross_gap").data["pass_size_m"] == pytest.approx(0.37)
-    assert 0.008 < clearance < 0.02
+    # Deterministic flight: error 0.3 mm (before the tracking margins: clearance 16.2 mm at 0.37 m).
+    # The ring passes at the planned size: at least the fixed clearance, and not shrunk far below
+    # the pass size (S size would leave 58 mm); the error within 2x the measured.
+    assert f.event("step_done", step="cross_gap").data["pass_size_m"] == pytest.approx(PASS_AT_1_M_S, abs=1e-9)
+    assert LIMITS.gap_clearance_m / 2 < clearance < (0.40 - PASS_AT_1_M_S) / 2 + 0.001
     assert err < 0.0006
 
 
