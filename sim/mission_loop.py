@@ -54,15 +54,27 @@ class Sim:
     def __init__(self, world: WorldConfig | str | None = None, start_pos_enu_m=None,
                  mismatch: Mismatch = Mismatch(), seed: int = 0, model: VehicleModel | None = None,
                  pos_noise_m: float = 0.001, vel_noise_m_s: float = 0.005, controller=None,
-                 limits: VehicleLimits | None = None):
+                 limits: VehicleLimits | None = None, profile=None):
+        """``profile`` (sim/profile.py) realistic: its own physics (truth drawn by ``seed``), its
+        sensing (mocap, differentiated velocity, gyro) and its command delay; else the ideal plant
+        with white noise on the state."""
         self.model = model or VehicleModel.default()
         cfg = load_world(world) if isinstance(world, str) else (
             world or WorldConfig(schema_version=1, name="empty"))
         self.world = World(cfg, self.model)
         start, yaw = self.world.start_pose(start_pos_enu_m)   # default: the world's [start]
         self.world.check_start(start, yaw, self.model.size_max_m)
-        self.plant = self.world.make_plant(PlantConfig(mismatch=mismatch), initial_pos_enu_m=start)
+        self.plant = self.world.make_plant(PlantConfig(mismatch=mismatch), initial_pos_enu_m=start,
+                                           profile=profile, seed=seed)
+        self.realistic = profile is not None and profile.realistic
+        if self.realistic:
+            from sim.sensing import CommandDelay, SensorSuite
+
+            self.sensors = SensorSuite(profile.sensing, seed, self.plant.config.dt_s)
+            self.delay = CommandDelay(profile.timing)
         self.plant.x[6:10] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        if self.realistic:
+            self.sensors.prime(self.plant.state())
         self.flight = Flight(None, self.world, self.plant)
         self.executor = MissionExecutor(self.model, limits or VehicleLimits(), Geofence(),
                                         self.flight.events.append, "sim-1")
@@ -75,10 +87,15 @@ class Sim:
 
     def snapshot(self) -> VehicleSnapshot:
         s = self.plant.state()
+        if self.realistic:   # what the profile's sensors say, not the truth
+            e = self.sensors.estimate()
+            pos, vel, quat, rate, size = e[0:3], e[3:6], e[6:10], e[10:13], float(self.sensors.size_m)
+        else:
+            pos = s.pos_enu_m + self.rng.normal(0, self.noise[0], 3)
+            vel = s.vel_enu_m_s + self.rng.normal(0, self.noise[1], 3)
+            quat, rate, size = s.quat_wxyz, s.rate_flu_rad_s, s.size_m
         return VehicleSnapshot(
-            t_s=self.t_s, pos_enu_m=s.pos_enu_m + self.rng.normal(0, self.noise[0], 3),
-            vel_enu_m_s=s.vel_enu_m_s + self.rng.normal(0, self.noise[1], 3),
-            quat_wxyz=s.quat_wxyz, rate_flu_rad_s=s.rate_flu_rad_s, size_m=s.size_m,
+            t_s=self.t_s, pos_enu_m=pos, vel_enu_m_s=vel, quat_wxyz=quat, rate_flu_rad_s=rate, size_m=size,
             size_target_m=self.plant.size_target_m, on_ground=s.on_ground,
             thrusts_n=self.plant.thrust_cmd_n.copy(), battery_remaining_frac=1.0,
             mass_kg_model=self.executor.ctx.model_mass())
@@ -101,10 +118,19 @@ class Sim:
             else:
                 x = np.concatenate([snap.pos_enu_m, snap.vel_enu_m_s, snap.quat_wxyz, snap.rate_flu_rad_s])
                 thrusts = self.controller.step(self.t_s, x, window, self.executor.stage_params()).thrusts_n
-            self.plant.set_thrust_command_n(thrusts)
             self.plant.set_size_target_m(self.executor.size_target_m())
+            if self.realistic:   # the command reaches the rotors after the profile's delay
+                self.delay.push(self.t_s, thrusts)
+            else:
+                self.plant.set_thrust_command_n(thrusts)
             for _ in range(substeps):
-                self.plant.step()
+                if self.realistic:
+                    due = self.delay.due(self.plant.t_s)
+                    if due is not None:
+                        self.plant.set_thrust_command_n(due)
+                    self.sensors.observe(self.plant.step())
+                else:
+                    self.plant.step()
                 self.world.step(self.plant)
             r = self.flight.rows
             s = self.plant.state()

@@ -566,15 +566,17 @@ class World:
 
     # ------------------------------------------------------------------ plant
     def make_plant(self, plant_config: PlantConfig | None = None, initial_pos_enu_m=(0.0, 0.0, 0.0),
-                   initial_size_m: float | None = None) -> Plant:
-        """A plant whose size follows :class:`ObstructableServo` (so captures stall it)."""
-        from sim.plant import Plant, PlantConfig
+                   initial_size_m: float | None = None, profile=None, seed: int | None = 0) -> Plant:
+        """A plant whose size follows :class:`ObstructableServo` (so captures stall it): the ideal
+        one, or ``profile``'s (sim/profile.py: realistic physics, truth drawn by ``seed``)."""
+        from sim.plant import PlantConfig
+        from sim.profile import PlantProfile, make_plant
 
         cfg = plant_config or PlantConfig()
         size0 = self.model.size_max_m if initial_size_m is None else initial_size_m
         self.servo = ObstructableServo(self.model, cfg, size0)
-        plant = Plant(self.model, cfg, size_source=self.servo, initial_size_m=size0,
-                      initial_pos_enu_m=initial_pos_enu_m)
+        plant = make_plant(profile or PlantProfile(), self.model, seed, cfg, size_source=self.servo,
+                           initial_size_m=size0, initial_pos_enu_m=initial_pos_enu_m)
         self.servo.plant = plant
         self._use_floor(plant)
         return plant

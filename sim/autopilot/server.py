@@ -433,7 +433,8 @@ class MavlinkServer:
                                            self.cfg.sim.origin_alt_m + est.pos_enu_m[2], 25.0, 0x1FFF)]
         if name == "GLOBAL_POSITION_INT":
             lat, lon, alt = self._geodetic(est.pos_enu_m)
-            v_cm = np.round(enu_to_ned_vec(est.vel_enu_m_s) * 100).astype(int)
+            # int16 cm/s on the wire: a diverged estimate must not stop the sim (struct.error)
+            v_cm = np.clip(np.round(enu_to_ned_vec(est.vel_enu_m_s) * 100), -32767, 32767).astype(int)
             hdg = int(round(math.degrees(yaw_enu_to_ned_rad(yaw_from_quat(est.quat_wxyz))) % 360 * 100)) % 36000
             rel = int(round((est.pos_enu_m[2] - self.ap.home_enu_m[2]) * 1000))
             return [enc.global_position_int_encode(t_ms, lat, lon, alt, rel, *v_cm, hdg)]

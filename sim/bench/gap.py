@@ -4,8 +4,9 @@ The 0.40 m slot crossed at 0.30 m (missions/gap_horizontal.toml) and the 0.40 x 
 frame crossed at S (missions/hole_vertical.toml), each flown to just past the opening by the
 onboard executor and controller in the in-process mission loop (sim/mission_loop.py: the sim's
 plant and world are the judge; the executor sees only the mission file and its own state
-estimate). Per seed the truth differs from the controller's model (mass ±3 %, inertia ±10 %,
-COG ±5 mm) and the measurement noise is drawn anew.
+estimate). ``--profile realistic`` (default): the plant's own physics with the truth drawn per
+seed, the lab's sensing and the command delay (sim/profiles/realistic.toml); ``ideal``: the
+controller's model with a per-seed mismatch (mass ±3 %, inertia ±10 %, COG ±5 mm) and white noise.
 
 It is also the measurement behind the planner's margins (VehicleLimits.gap_*): the lateral
 tracking error within ±0.3 m of the opening's plane (truth minus reference, across the crossing
@@ -41,8 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cases", default="slot,hole", help="comma-separated: slot, hole")
     p.add_argument("--controller", choices=["nmpc", "pid", "lqr"], default="nmpc",
                    help="the onboard controller flown (default nmpc, as the service)")
-    p.add_argument("--profile", choices=["ideal"], default="ideal",
-                   help="the simulator's plant profile (reported in the output)")
+    p.add_argument("--profile", choices=["realistic", "ideal"], default="realistic",
+                   help="the simulator's plant profile (default realistic; reported in the output)")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
     p.add_argument("--out", type=Path, default=None, help="JSON path (default results/bench_gap.json)")
     p.add_argument("--cache-dir", help="NMPC solver cache (default: the standard cache)")
@@ -60,6 +61,12 @@ def _mission(path: str):
     return msgspec.structs.replace(m, steps=[*m.steps[:k + 1], Hold(duration_s=0.3)]), m.steps[k]
 
 
+def _no_mismatch():
+    from sim.plant import Mismatch
+
+    return Mismatch()
+
+
 def _truth_draw(seed: int):
     from sim.plant import Mismatch
 
@@ -69,14 +76,16 @@ def _truth_draw(seed: int):
                     cog_offset_m=(float(rng.uniform(-0.005, 0.005)), float(rng.uniform(-0.005, 0.005)), 0.0))
 
 
-def fly_case(case: str, seed: int, controller, model) -> dict:
+def fly_case(case: str, seed: int, controller, model, profile=None) -> dict:
     from onboard.interface.schemas import MissionState
     from sim.mission_loop import Sim
 
     world, path = CASES[case]
     mission, step = _mission(path)
     controller.reset()
-    sim = Sim(world, mismatch=_truth_draw(seed), seed=seed, model=model, controller=controller)
+    realistic = profile is not None and profile.realistic
+    sim = Sim(world, mismatch=_truth_draw(seed) if not realistic else _no_mismatch(), seed=seed, model=model,
+              controller=controller, profile=profile if realistic else None)
     reply = sim.submit(mission)
     if not reply.accepted:
         return {"case": case, "seed": seed, "outcome": "rejected: " + "; ".join(reply.reasons)}
@@ -154,6 +163,9 @@ def run(args) -> int:
     bad = [c for c in cases if c not in CASES]
     if bad or not cases:
         raise ConfigError(f"--cases: unknown {', '.join(bad) or '(none)'}; choose from {', '.join(CASES)}")
+    from sim.profile import load_profile
+
+    profile = load_profile(args.profile)
     model = VehicleModel.default()
     controller = make_controller(args.controller, model, cache_dir=args.cache_dir)
     limits = VehicleLimits()
@@ -162,7 +174,7 @@ def run(args) -> int:
     jobs = [(c, s) for c in cases for s in range(args.seeds)]
     with progress(f"bench gap ({args.controller}, {args.profile})", total=len(jobs), enabled=not args.json) as update:
         for i, (case, seed) in enumerate(jobs):
-            runs.append(fly_case(case, seed, controller, model))
+            runs.append(fly_case(case, seed, controller, model, profile))
             update(i + 1, f"{case} seed {seed}")
     summary, fit = summarise(runs, limits)
     for r in runs:

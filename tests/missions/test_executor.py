@@ -297,3 +297,25 @@ def test_that_every_step_type_has_exactly_one_registered_program():
     assert program_for(Hold(duration_s=1.0)) is PROGRAMS[Hold]
     with pytest.raises(ValueError, match="already registered"):
         program(Hold)(lambda ctx, s: iter(()))
+
+
+def test_that_a_ring_yawed_off_the_holes_axes_turns_to_them_before_the_crossing():
+    from onboard.missions.planning import gap_yaw_offset_rad
+
+    hole = gap(normal_enu=(0, 0, 1), speed_m_s=0.4, approach_m=0.6, width_m=0.4, height_m=0.4)
+    lim = VehicleLimits()
+    # At 30° the square's diagonal does not fit the 0.40 m hole even at S: the yaw is checked
+    assert lim.gap_footprint_m(0.284, math.radians(30)) > 0.40 - 2 * lim.gap_margin_per_side_m(0.4)
+    yaw0 = math.radians(30)
+    offset = gap_yaw_offset_rad(hole, yaw0)
+    assert offset == pytest.approx(math.radians(30))
+    assert gap_yaw_offset_rad(hole, math.radians(80)) == pytest.approx(math.radians(-10))
+    c = np.array(hole.centre_enu_m)
+    plan = plan_gap(hole, c - 1.2 * np.array([0, 0, 1.0]), yaw0, 0.414, 0.284, ServoPlanModel(), ready_m=0.35,
+                    cruise_half_m=0.45, size_tol_m=0.003, transit_speed_m_s=1.0, a_max_m_s2=2.0,
+                    brake_a_m_s2=4.0, size_max_m=0.414, yaw_cross_rad=yaw0 - offset)
+    t = np.arange(0.0, plan.trajectory.duration_s, 0.01)
+    f = plan.trajectory.sample(t)
+    near = np.abs(f.pos_enu_m[:, 2] - c[2]) < 0.45
+    assert near.any() and np.allclose(f.yaw_rad[near], 0.0, atol=1e-9)   # aligned through the hole
+    assert f.yaw_rad[0] == pytest.approx(yaw0)
