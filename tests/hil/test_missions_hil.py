@@ -141,7 +141,7 @@ def test_that_flying_into_a_wall_crashes_the_vehicle_and_fails_the_mission_with_
         st = rig.sim_status()
     text = res.stdout + res.stderr
     assert res.returncode == 1, text
-    assert "failed (crashed: collision: gap slot (ring)" in text, text
+    assert "failed (crashed: collision: gap slot (" in text, text   # (ring) or (prop N): pitched, the props lead
     assert st["crashed"] and "collision: gap slot" in st["crash_reason"] and not st["armed"]
     assert st["start_enu_m"][:2] == [-2.0, 0.0]          # the world's [start]
     first = st["world"]["collision_log"][0]

@@ -319,3 +319,16 @@ def test_that_a_ring_yawed_off_the_holes_axes_turns_to_them_before_the_crossing(
     near = np.abs(f.pos_enu_m[:, 2] - c[2]) < 0.45
     assert near.any() and np.allclose(f.yaw_rad[near], 0.0, atol=1e-9)   # aligned through the hole
     assert f.yaw_rad[0] == pytest.approx(yaw0)
+
+
+def test_that_a_crash_fails_the_running_mission_with_the_autopilots_reason():
+    events = []
+    e = MissionExecutor(MODEL, VehicleLimits(), Geofence(), events.append, "v1")
+    assert e.submit(mission(Takeoff(1.0), Hold(5.0)), snap(pos=(0, 0, 0), on_ground=True)).accepted
+    for k in range(20):
+        e.reference(snap(t=0.01 * k, pos=(0, 0, 0.01 * k)))
+    e.crashed("collision: gap slot (ring): motors stopped")
+    assert e.status().state is MissionState.FAILED
+    failed = [ev for ev in events if ev.kind.value == "mission_failed"]
+    assert failed and failed[-1].message == "crashed: collision: gap slot (ring): motors stopped"
+    e.reference(snap(t=0.3, pos=(0, 0, 0.2)))   # nothing more is flown, no exception
