@@ -37,13 +37,14 @@ class VehicleLimits:
     # Gap margins from measured tracking (docs/missions.md, "Gap margins"). At a crossing at speed
     # v the lateral (and vertical) tracking error is sigma(v) = gap_lateral_sigma_m +
     # gap_lateral_sigma_per_m_s * v (1 sigma, RMS incl. bias), the yaw error gap_yaw_sigma_rad.
-    # Measured with `ringrotor-sim bench gap --seeds 10 --json` ("lateral_error", "fit"); figures
-    # of the simulator named in docs/missions.md. Per side a crossing needs gap_clearance_m / 2 +
+    # Measured with `ringrotor-sim bench gap --seeds 10 --json` ("lateral_error", "fit"): realistic
+    # profile, NMPC, 10 seeds: sigma 1.17 mm at 1.0 m/s (slot), 1.43 mm at 0.4 m/s (hole), yaw error
+    # at most 0.020 rad (docs/missions.md). Per side a crossing needs gap_clearance_m / 2 +
     # k sigma(v) (k = gap_margin_k_sigma) beside the footprint size * (cos a + sin a), a = the
     # yaw offset from the opening's axes + k sigma_yaw. Slower than gap_min_speed_m_s: rejected.
-    gap_lateral_sigma_m: float = 0.0025
-    gap_lateral_sigma_per_m_s: float = 0.0025
-    gap_yaw_sigma_rad: float = 0.003
+    gap_lateral_sigma_m: float = 0.0015
+    gap_lateral_sigma_per_m_s: float = 0.0005
+    gap_yaw_sigma_rad: float = 0.007       # 3 sigma >= the largest yaw error measured (0.020 rad)
     gap_margin_k_sigma: float = 3.0
     gap_min_speed_m_s: float = 0.2
 

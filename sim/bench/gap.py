@@ -139,7 +139,7 @@ def summarise(runs: list[dict], limits) -> tuple[dict, dict]:
                      "k_sigma_m": round(k * sd, 5), "configured_k_sigma_m": round(conf, 5),
                      "yaw_err_max_rad": round(max(yaw), 5) if yaw else None,
                      "configured_k_sigma_yaw_rad": round(k * limits.gap_yaw_sigma_rad, 5),
-                     "ok": bool(k * sd <= conf + 1e-9)}
+                     "ok": bool(k * sd <= conf + 1e-9 and (not yaw or max(yaw) <= k * limits.gap_yaw_sigma_rad))}
     pts = [(s["speed_m_s"], s["sd_m"]) for s in out.values() if math.isfinite(s["speed_m_s"])]
     fit = {}
     if len(pts) >= 2 and len({v for v, _ in pts}) >= 2:

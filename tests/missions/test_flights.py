@@ -21,7 +21,8 @@ from sim.mission_loop import Sim
 
 G = GRAVITY_M_S2
 LIMITS = VehicleLimits()
-PASS_AT_1_M_S = math.floor(LIMITS.gap_max_pass_size_m(0.40, 1.0) * 1000 + 1e-6) / 1000   # 0.336 m
+PASS_AT_1_M_S = math.floor(LIMITS.gap_max_pass_size_m(0.40, 1.0) * 1000 + 1e-6) / 1000   # 0.350 m with the measured margins
+SIZE_TOL_M = 0.003   # the executor aims this far below the pass size
 M_VEHICLE = 1.665
 M_BOX = 0.20
 
@@ -62,7 +63,7 @@ def test_that_the_gap_is_crossed_without_collision_after_shrinking_before_the_pl
           f"{size[first_near]:.4f} m, at the plane {done.data['size_at_plane_m']} m, "
           f"smallest clearance {clearance * 1000:.1f} mm")
     # at least the fixed clearance, at most what the pass size leaves
-    assert LIMITS.gap_clearance_m / 2 < clearance < (0.40 - PASS_AT_1_M_S) / 2 + 0.001
+    assert LIMITS.gap_clearance_m / 2 < clearance < (0.40 - PASS_AT_1_M_S + SIZE_TOL_M) / 2 + 0.001
 
 
 def test_that_the_gap_is_passed_at_constant_speed_and_the_size_restored(gap_flight):
@@ -96,7 +97,7 @@ def test_that_the_nmpc_crosses_the_gap_too(tmp_path_factory):
     # The ring passes at the planned size: at least the fixed clearance, and not shrunk far below
     # the pass size (S size would leave 58 mm); the error within 2x the measured.
     assert f.event("step_done", step="cross_gap").data["pass_size_m"] == pytest.approx(PASS_AT_1_M_S, abs=1e-9)
-    assert LIMITS.gap_clearance_m / 2 < clearance < (0.40 - PASS_AT_1_M_S) / 2 + 0.001
+    assert LIMITS.gap_clearance_m / 2 < clearance < (0.40 - PASS_AT_1_M_S + SIZE_TOL_M) / 2 + 0.001
     assert err < 0.0006
 
 
