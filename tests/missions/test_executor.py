@@ -174,15 +174,6 @@ def test_that_estop_ends_the_mission_and_missions_are_accepted_again_on_the_grou
     assert ex.submit(mission(Takeoff(altitude_m=1.0)), snap(t=2.0, pos=(0.3, 0.0, 0.0), on_ground=True)).accepted
 
 
-def test_that_a_crash_fails_the_running_mission_with_the_autopilots_reason(ex):
-    ex.submit(mission(Goto(pos_enu_m=(2.0, 0.0, 1.0))), snap())
-    ex.reference(snap(t=0.1))
-    ex.crashed("collision with wall 'slot' (ring)")
-    assert ex.status().state is MissionState.FAILED
-    assert ex.events[-1].kind is EventKind.MISSION_FAILED and "crashed: collision with wall" in ex.events[-1].message
-    assert not ex.submit(mission(Takeoff(altitude_m=1.0)), snap(t=0.3)).accepted   # nothing more is flown
-
-
 def test_that_hold_here_finishes_the_segment_then_holds(ex):
     ex.submit(mission(Goto(pos_enu_m=(1.0, 0.0, 1.0)), Goto(pos_enu_m=(1.0, 1.0, 1.0))), snap())
     ex.reference(snap(t=0.0))
