@@ -124,7 +124,7 @@ def fly(job: Job) -> dict:
     traj = Figure8(v_max_m_s=V_MAX_M_S, length_m=FIG8_LENGTH_M, height_m=1.5, loops=1,
                    ramp_s=min(3.0, 0.9 * np.pi / omega))
     # the plane: the 8's crossing at phase π (moving -x at v_max), then the lobe's tight turn
-    t_plane = traj.ramp_s + (np.pi - traj._ramp_phase) / traj.omega_rad_s
+    t_plane = traj.ramp_s + (np.pi - traj.ramp_phase_rad) / traj.omega_rad_s
     expand_s = (model.size_max_m - model.size_min_m) / job.servo_speed_m_s
     # the turn's peak angular acceleration (reference body rates, at S) falls mid-expansion; the
     # expansion never starts earlier than 0.2 s after the plane

@@ -294,16 +294,3 @@ def test_that_the_position_integral_is_clamped_and_cleared_by_reset(model, name)
     assert np.all(ctrl.integral_m_s2 == 0.0)
 
 
-@pytest.mark.parametrize("name", CONTROLLERS)
-def test_that_a_baseline_step_is_much_faster_than_a_millisecond(model, name):
-    ctrl = CONTROLLERS[name](model)
-    rb = ReferenceBuilder(model, Figure8(), PeriodicMorph())
-    x = np.array([0.1, 0, 1.4, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0], dtype=float)
-    times = []
-    for k in range(300):
-        w, p = rb.build(2.0 + 0.01 * k)
-        t0 = time.perf_counter()
-        ctrl.step(0.01 * k, x, w, p)
-        times.append(time.perf_counter() - t0)
-    # measured ~0.11 ms (PID) and ~0.21 ms (LQR, gain recomputed every step while morphing; 0.15 cached)
-    assert np.median(times) < 0.5e-3

@@ -53,12 +53,12 @@ class Figure8:
         self.yaw_rad = float(yaw_rad)
         self.omega_rad_s = self.v_max_m_s / math.hypot(self.amp_x_m, self.width_m)
         self.ramp_s = float(ramp_s)
-        self._ramp_phase = 0.5 * self.omega_rad_s * self.ramp_s
+        self.ramp_phase_rad = 0.5 * self.omega_rad_s * self.ramp_s
         total = 2 * math.pi * loops
-        if self._ramp_phase > math.pi / 2:
+        if self.ramp_phase_rad > math.pi / 2:
             raise ConfigError(f"figure8.ramp_s = {ramp_s} s is too long for this speed and size: the ramps "
                               f"would cover more than a quarter loop (use ramp_s <= {math.pi / self.omega_rad_s:.2f} s)")
-        self.cruise_s = (total - 2 * self._ramp_phase) / self.omega_rad_s
+        self.cruise_s = (total - 2 * self.ramp_phase_rad) / self.omega_rad_s
         self.duration_s = 2 * self.ramp_s + self.cruise_s
         self.period_s = 2 * math.pi / self.omega_rad_s
         self._up_scale = (1.0 / self.ramp_s ** np.arange(4))[:, None]
@@ -69,7 +69,7 @@ class Figure8:
         w, tr = self.omega_rad_s, self.ramp_s
         t_down = tr + self.cruise_s
         out = np.zeros((5, t.shape[0]))
-        out[0] = self._ramp_phase + w * (t - tr)                     # cruise
+        out[0] = self.ramp_phase_rad + w * (t - tr)                     # cruise
         out[1] = w
         up = t < tr
         if up.any():
@@ -79,7 +79,7 @@ class Figure8:
         down = t >= t_down
         if down.any():
             s = smoothstep_all(1.0 - np.minimum((t[down] - t_down) / tr, 1.0))
-            out[0, down] = self._ramp_phase + w * self.cruise_s + w * tr * (0.5 - s[5])
+            out[0, down] = self.ramp_phase_rad + w * self.cruise_s + w * tr * (0.5 - s[5])
             out[1:, down] = w * s[:4] * self._down_scale
         return out
 
