@@ -118,7 +118,9 @@ def test_that_a_long_state_estimate_dropout_holds_then_lands_and_is_not_taken_ba
     cfg = RigConfig(workdir=tmp_path / "rig", zenoh=False, servo_board="shared-lib", mission=mission,
                     exit_when_done=True, duration_s=90,
                     sim={"faults": [{"kind": "estimate_dropout", "start_s": 9.0, "duration_s": 6.0}],
-                         "offboard": {"hold_time_s": 2.0}})
+                         # COM_OF_LOSS_T 0.5 s (PX4's default is 1.0 s, the service's own dropout
+                         # landing): the autopilot's hold comes first, as this test is about
+                         "offboard": {"hold_time_s": 2.0, "loss_timeout_s": 0.5}})
     with HilRig(cfg) as rig:
         _wait(lambda: rig.sim_status()["mode"] == "AUTO_LOITER", 30, "the hold when the estimate is lost")
         _wait(lambda: rig.sim_status()["mode"] == "AUTO_LAND", 5, "the landing")
