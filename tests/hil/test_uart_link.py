@@ -38,8 +38,10 @@ def test_that_the_service_flies_the_builtin_sequence_over_a_921600_baud_serial_l
     tx, rx = np.array(loads).T
     print(f"921600 baud: load autopilot->onboard median {np.median(tx):.1f} % (max {tx.max():.1f}), "
           f"onboard->autopilot median {np.median(rx):.1f} %; TX latency {uart['tx_latency_ms']}")
-    # the default streams (100 Hz ODOMETRY, position, attitude; 50 Hz IMU; status) fit with room
-    assert 20.0 < np.median(tx) < 70.0 and 2.0 < np.median(rx) < 20.0
+    # the default streams (100 Hz ODOMETRY, position, attitude; 50 Hz IMU; status) fit with room.
+    # Onboard -> autopilot: the 100 Hz mocap forwarded as ODOMETRY (244 B: 26.5 % at 921600 baud)
+    # plus the 100 Hz commands (53 B: 5.8 %) = 32 %; measured median 30.3 %.
+    assert 20.0 < np.median(tx) < 70.0 and 15.0 < np.median(rx) < 45.0
     assert uart["tx_latency_ms"]["p99"] < 15.0
     print(f"bytes lost at the receiver (tty buffer full): {uart['lost_at_receiver_bytes']} of {uart['tx_bytes']}")
     # The service's reader thread keeps the 4 KB tty buffer from overflowing: 0 B lost at load
