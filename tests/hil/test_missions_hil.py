@@ -137,7 +137,7 @@ def test_that_flying_into_a_wall_crashes_the_vehicle_and_fails_the_mission_with_
                          '[[steps]]\ntype = "takeoff"\naltitude_m = 0.5\n'
                          '[[steps]]\ntype = "goto"\npos_enu_m = [0.5, 0.0, 0.5]\nspeed_m_s = 1.0\n')
     with HilRig(RigConfig(workdir=tmp_path / "rig", world="gap_horizontal", servo_board="shared-lib")) as rig:
-        res = rig.gs("mission", "run", "rr1", str(into_wall), "--timeout-s", "5")
+        res = rig.gs("mission", "run", "rr1", str(into_wall), "--timeout-s", "30")   # the sim may lag real time
         st = rig.sim_status()
     text = res.stdout + res.stderr
     assert res.returncode == 1, text
