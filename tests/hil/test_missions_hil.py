@@ -138,7 +138,12 @@ def test_that_flying_into_a_wall_crashes_the_vehicle_and_fails_the_mission_with_
                          '[[steps]]\ntype = "goto"\npos_enu_m = [0.5, 0.0, 0.5]\nspeed_m_s = 1.0\n')
     with HilRig(RigConfig(workdir=tmp_path / "rig", world="gap_horizontal", servo_board="shared-lib")) as rig:
         res = rig.gs("mission", "run", "rr1", str(into_wall), "--timeout-s", "30")   # the sim may lag real time
-        st = rig.sim_status()
+        deadline = time.monotonic() + 10.0      # its status file is written periodically: let it catch up
+        while True:
+            st = rig.sim_status()
+            if (st["crashed"] and not st["armed"]) or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
     text = res.stdout + res.stderr
     assert res.returncode == 1, text
     assert "failed (crashed: collision: gap slot (" in text, text   # (ring) or (prop N): pitched, the props lead
