@@ -16,6 +16,7 @@ Calibration: the efficiency and the blockage factor are set so that hover lasts 
 """
 from __future__ import annotations
 
+import bisect
 import math
 from typing import Annotated
 
@@ -52,7 +53,14 @@ class BatteryConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 def ocv_cell_v(soc: float) -> float:
-    return float(np.interp(soc, OCV_SOC, OCV_CELL_V))
+    """Linear in the table, clamped at its ends (scalar: called every physics step)."""
+    if soc <= OCV_SOC[0]:
+        return OCV_CELL_V[0]
+    if soc >= OCV_SOC[-1]:
+        return OCV_CELL_V[-1]
+    k = bisect.bisect_right(OCV_SOC, soc)
+    s0, s1, v0, v1 = OCV_SOC[k - 1], OCV_SOC[k], OCV_CELL_V[k - 1], OCV_CELL_V[k]
+    return v0 + (v1 - v0) * (soc - s0) / (s1 - s0)
 
 
 class PowerModel:
@@ -74,8 +82,7 @@ class PowerModel:
         s = self.closure(size_m)
         p = c.avionics_power_w + c.servo_hold_power_w_at_s * s
         if motors_on:
-            t = np.clip(np.asarray(thrusts_n, dtype=float), 0.0, None)
-            induced = float(np.sum(t ** 1.5)) * self._induced_w_per_n15
+            induced = sum(max(0.0, float(t)) ** 1.5 for t in thrusts_n) * self._induced_w_per_n15
             p += induced * (1.0 + c.inflow_blockage_at_s * s) / (c.figure_of_merit * c.drive_efficiency)
         return p
 

@@ -264,17 +264,24 @@ class RealisticPlant(GroundContact):
 
     # ------------------------------------------------------------------- dynamics
     def _size_constants(self, size_m: float, size_rate_m_s: float) -> dict:
-        """The size-dependent constants of a step, cached while the size and payload stay."""
-        key = (size_m, size_rate_m_s, id(self.payload), self.payload is None)
+        """The size-dependent constants of a step, cached while the size (to 10 µm, 3e-5 of the
+        ring: far below any mass-property error) and the payload stay; the rate term is redone each step."""
+        key = (round(size_m, 5), id(self.payload), self.payload is None)
         cached = getattr(self, "_size_cache", None)
         if cached is not None and cached[0] == key:
-            return cached[1]
+            out = cached[1]
+            if out["rate"] != size_rate_m_s:
+                out = dict(out, rate=size_rate_m_s, djw=out["dj"] * size_rate_m_s,
+                           dJ=(out["dj"] * size_rate_m_s).tolist())
+                self._size_cache = (key, out)
+            return out
         a, r = self.profile.aero, self.profile.rotor
         mass, inertia, cog, dj, hubs = self.mass_properties(size_m)
         arms = hubs - cog
         inv = np.linalg.inv(inertia)
         out = {
             "mass": mass, "inertia": inertia, "inertia_inv": inv, "djw": dj * size_rate_m_s,
+            "dj": dj, "rate": size_rate_m_s,
             "arms": arms, "arms_cols": (arms[:, 0].copy(), arms[:, 1].copy(), arms[:, 2].copy()),
             "axes": self.truth.thrust_axes,
             "kdrag": np.array([a.rotor_drag_k_d_kg_rad, a.rotor_drag_k_d_kg_rad, a.induced_inflow_k_z_kg_rad]),

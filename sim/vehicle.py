@@ -278,13 +278,15 @@ class SimVehicle(StartedInContext):
         if self.ev is None:
             est, valid, att_valid = self.estimator.push(truth), not dropout, None
         else:
-            if self.ev.latest is None or self.steps % self._ev_every == 0:   # the IMU rate (decimated)
+            new_estimate = self.ev.latest is None or self.steps % self._ev_every == 0
+            if new_estimate:   # the IMU rate (decimated)
                 self.ev.push(truth, self.dt_s * self._ev_every)
             est = self.ev.latest
             pos_valid = self.ev.local_position_valid(now)
             valid, att_valid = pos_valid and not dropout, not dropout
             self.autopilot.local_position_valid = pos_valid   # an estimate_dropout fault hides the streams only
-            self.metrics.step(now, est, truth, valid)
+            if new_estimate:   # the estimate's error against the truth, at the rate it changes
+                self.metrics.step(now, est, truth, valid)
         if self.mocap is not None:
             self.mocap.step(now, truth.pos_enu_m, truth.quat_wxyz, tracked=not self.faults.mocap_dropout(now),
                             frozen=self.faults.mocap_freeze(now))

@@ -29,6 +29,7 @@ import collections
 import enum
 import logging
 import math
+import select
 import socket
 import struct
 from dataclasses import dataclass, field
@@ -48,6 +49,7 @@ SIXDOF_HEADER = struct.Struct("<IHH")
 PROTOCOL_VERSIONS = (1, 8), (1, 25)     # oldest, newest supported
 MAX_PENDING_BYTES = 256 * 1024            # per client; beyond: frames are dropped
 MAX_COMMAND_BYTES = 64 * 1024
+POLL_PERIOD_S = 0.004                     # sim time between polls for commands and new clients
 
 
 class PacketType(enum.IntEnum):
@@ -148,6 +150,7 @@ class QtmRtServer:
         self._pending: collections.deque[tuple[float, MocapFrame]] = collections.deque()
         self._frame_number = 0
         self._next_capture_s = 0.0
+        self._next_poll_s = 0.0
         self._latest: MocapFrame | None = None
         self._frozen: MocapFrame | None = None
         # (capture time, the reported pose in ENU) of recent frames: lets the sim match a vision
@@ -183,9 +186,22 @@ class QtmRtServer:
         if now_s + 1e-9 >= self._next_capture_s:
             self._next_capture_s = max(self._next_capture_s + 1.0 / self.cfg.rate_hz, now_s)
             self._capture(now_s, pos_enu_m, quat_enu_flu, tracked, frozen)
-        self._accept()
+        # One zero-timeout select per step for the listener and every client (no exception-driven
+        # accept()/recv() polling: this runs at the physics rate).
+        # Commands and new clients are served every POLL_PERIOD_S, not every physics step.
+        readable = set()
+        if now_s + 1e-9 >= self._next_poll_s:
+            self._next_poll_s = now_s + POLL_PERIOD_S
+            socks = [self.listener, *(c.sock for c in self._clients)]
+            try:
+                readable = set(select.select(socks, [], [], 0.0)[0])
+            except (OSError, ValueError):     # a socket closed under us: poll them one by one
+                readable = set(socks)
+        if self.listener in readable:
+            self._accept()
         for c in list(self._clients):
-            self._read(c, now_s)
+            if c.sock in readable:
+                self._read(c, now_s)
         while self._pending and self._pending[0][0] <= now_s:
             _, frame = self._pending.popleft()
             self._latest = frame

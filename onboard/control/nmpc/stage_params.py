@@ -20,7 +20,6 @@ from onboard.servo.model import SERVO_MODEL
 
 Mode = Literal["morph_aware", "frozen"]
 MODES = ("morph_aware", "frozen")
-RATE_SUBSTEPS = 10   # integration substeps per stage when the rate limit is active
 
 
 @dataclass(eq=False)
@@ -65,13 +64,26 @@ class StageParamProvider:
             for k in range(1, n + 1):   # exact solution of the linear ODE with L_ref held
                 sizes[k] = ref[k - 1] + (sizes[k - 1] - ref[k - 1]) * self._decay
             return sizes
-        h = self.dt_s / RATE_SUBSTEPS
-        vmax = self.servo_max_rate_m_s
+        # Exact solution of dL/dt = clip((L_ref - L) / sigma, ±vmax) with L_ref held per stage:
+        # at the rate limit while |L_ref - L| > vmax sigma, then the exponential approach.
+        dt, sigma, vmax = self.dt_s, self.servo_sigma_s, self.servo_max_rate_m_s
+        band = vmax * sigma
         size = float(size_now_m)
+        refs = ref.tolist()
         for k in range(1, n + 1):
-            for _ in range(RATE_SUBSTEPS):
-                rate = (ref[k - 1] - size) / self.servo_sigma_s
-                size += h * min(vmax, max(-vmax, rate))
+            r = refs[k - 1]
+            e = size - r
+            mag = abs(e)
+            if mag > band:
+                t_sat = (mag - band) / vmax
+                if t_sat >= dt:
+                    size -= math.copysign(vmax * dt, e)
+                    sizes[k] = size
+                    continue
+                e = math.copysign(band, e) * math.exp(-(dt - t_sat) / sigma)
+            else:
+                e *= self._decay
+            size = r + e
             sizes[k] = size
         return sizes
 
