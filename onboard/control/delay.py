@@ -225,12 +225,15 @@ def shift_reference(ref: ReferenceWindow, delta_s: float) -> ReferenceWindow:
         out[:-1] = h00 * arr[:-1] + h10 * h * deriv[:-1] + h01 * arr[1:] + h11 * h * deriv[1:]
         return out
 
+    yaw = ref.yaw_rad.copy()                  # along the shorter arc between rows (no np.unwrap: 50 µs)
+    step = ref.yaw_rad[1:] - ref.yaw_rad[:-1]
+    yaw[:-1] += a * ((step + math.pi) % (2 * math.pi) - math.pi)
     quat = lin(ref.quat_wxyz)
     quat /= np.linalg.norm(quat, axis=1, keepdims=True)
     return ReferenceWindow(dt_s=h, pos_enu_m=hermite(ref.pos_enu_m, ref.vel_enu_m_s),
                            vel_enu_m_s=hermite(ref.vel_enu_m_s, ref.acc_enu_m_s2),
                            acc_enu_m_s2=hermite(ref.acc_enu_m_s2, ref.jerk_enu_m_s3),
-                           jerk_enu_m_s3=lin(ref.jerk_enu_m_s3), yaw_rad=lin(np.unwrap(ref.yaw_rad)),
+                           jerk_enu_m_s3=lin(ref.jerk_enu_m_s3), yaw_rad=yaw,
                            quat_wxyz=quat, rate_flu_rad_s=lin(ref.rate_flu_rad_s), thrusts_n=lin(ref.thrusts_n),
                            size_m=lin(ref.size_m))
 

@@ -44,6 +44,7 @@ from onboard.service.ports import AutopilotPort, ServoPort, StateEstimate, Vehic
 log = logging.getLogger(__name__)
 
 _SWITCH_INTERVAL_S = 0.0005
+HEALTH_PERIOD_S = 0.05   # motor health check period (each check is ~0.3 ms of numpy)
 
 
 class FlightPhase(enum.Enum):
@@ -274,6 +275,7 @@ class ControlLoop:
         self._k_t = rotor.k_t_n_per_rpm2
         self._thrust_full_n = 4 * rotor.thrust_max_n
         self.motor_health = MotorHealthMonitor(stack.model.spin_ccw, stack.model.kappa_m, rotor.thrust_max_n)
+        self._next_health_s = -math.inf
         self._last_servo_send = -math.inf
         self._last_servo_target = None
         self._last_telemetry = -math.inf
@@ -550,6 +552,10 @@ class ControlLoop:
         return out
 
     def _check_motors(self, now, params_row, out, quat) -> None:
+        # At HEALTH_PERIOD_S, not every step: a fault is confirmed over a second anyway.
+        if now < self._next_health_s:
+            return
+        self._next_health_s = now + HEALTH_PERIOD_S
         ctrl = self.controller if self.active_controller == self.controller.name else self.fallback
         report = self.motor_health.update(now, ctrl, params_row, out.thrusts_n, quat)
         if report is not None:

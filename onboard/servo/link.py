@@ -38,6 +38,9 @@ from onboard.threads import join_thread
 
 log = logging.getLogger(__name__)
 
+_BATCH_BYTES = 64      # a read shorter than this waits _BATCH_WAIT_S for the rest of the burst
+_BATCH_WAIT_S = 0.001  # at 115200 baud: ~11 bytes; caps the reader's wake-ups near 1 kHz
+
 
 class ServoLinkState(enum.Enum):
     DISCONNECTED = "disconnected"  # created, not opened yet
@@ -349,6 +352,12 @@ class ServoLink:
                         self._counters.reconnects += 1
             try:
                 data = self._port.read(max(1, self._port.in_waiting))
+                if data and len(data) < _BATCH_BYTES:
+                    # The UART trickles a frame in byte by byte: let the rest of it arrive
+                    # rather than wake (and take the GIL from the control loop) per byte.
+                    self._stop.wait(_BATCH_WAIT_S)
+                    if self._port.in_waiting:
+                        data += self._port.read(self._port.in_waiting)
             except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
                 log.warning("servo link %s: device lost: %s", self.config.port_url, exc)
                 self._drop_port()

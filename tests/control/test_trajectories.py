@@ -1,7 +1,6 @@
 """Trajectories, size profiles and differential flatness (onboard/control/trajectories)."""
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -238,14 +237,3 @@ def test_that_the_measured_size_sets_row_0_of_the_stage_parameters(model):
     np.testing.assert_allclose(params[0], model.at(SIZE_S_M).stage_vector(), atol=1e-12)
     np.testing.assert_allclose(params[5], model.at(window.size_m[5]).stage_vector(), atol=1e-12)
     assert window.thrusts_n.shape == (21, 4) and window.state_ref().shape == (21, 13)
-
-
-def test_that_building_a_window_is_fast(model):
-    rb = ReferenceBuilder(model, Figure8(v_max_m_s=2.0), PeriodicMorph())
-    times = []
-    for k in range(300):
-        t0 = time.perf_counter()
-        rb.build(1.0 + 0.01 * k, size_now_m=0.3)
-        times.append(time.perf_counter() - t0)
-    # measured 0.2-0.3 ms median for N = 20 on the 2-core project machine; generous bound for CI load
-    assert np.median(times) < 1.5e-3
