@@ -9,6 +9,8 @@ the functions are still named for their direction so that call sites read correc
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 _SQRT1_2 = float(np.sqrt(0.5))
@@ -32,13 +34,22 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ])
 
 
-def _canonical(q: np.ndarray) -> np.ndarray:
-    q = np.asarray(q, dtype=float)
-    n = np.linalg.norm(q)
-    if not np.isfinite(n) or n < 1e-9:
+def _canonical_floats(q) -> tuple[float, float, float, float]:
+    """Unit quaternion with w ≥ 0 as four floats (plain math: called at every physics step,
+    where numpy's per-call cost on a 4-vector would dominate)."""
+    try:
+        w, x, y, z = (float(v) for v in q)
+    except (TypeError, ValueError):
+        raise ValueError(f"not a valid quaternion: {q!r}") from None
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n < 1e-9:
         raise ValueError(f"not a valid quaternion: {q!r}")
-    q = q / n
-    return -q if q[0] < 0 else q
+    s = (-1.0 if w < 0 else 1.0) / n
+    return w * s, x * s, y * s, z * s
+
+
+def _canonical(q: np.ndarray) -> np.ndarray:
+    return np.array(_canonical_floats(q))
 
 
 def enu_to_ned_vec(v_enu: np.ndarray) -> np.ndarray:
@@ -136,7 +147,7 @@ def quat_from_rotmat(r: np.ndarray) -> np.ndarray:
 
 def rotmat_from_quat(q: np.ndarray) -> np.ndarray:
     """[w, x, y, z] → 3x3 rotation matrix (rotating local vectors into the parent frame)."""
-    w, x, y, z = _canonical(q)
+    w, x, y, z = _canonical_floats(q)
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
@@ -150,8 +161,8 @@ def rotmat_from_quat(q: np.ndarray) -> np.ndarray:
 # tests/model/test_rotation_helpers_home.py fails when a second copy appears anywhere.
 def yaw_from_quat(q: np.ndarray) -> float:
     """Heading (rad, about z, from x) of a [w, x, y, z] quaternion (ZYX yaw)."""
-    w, x, y, z = q
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    w, x, y, z = (float(v) for v in q)
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def quat_from_yaw(yaw_rad: float) -> np.ndarray:

@@ -476,9 +476,9 @@ class RealisticPlant(GroundContact):
         v_before = self.x[3:6].copy()
         c = self._step_constants(omega_mid, self.size_m, self.size_rate_m_s)
         if self.on_ground:
-            rot = rotmat_from_quat(self.x[6:10])
-            force, _, _ = self._wrench(self.x, rot, c)
-            if rot[2] @ force <= c["mass"] * GRAVITY_M_S2:
+            # the rotors' and the air's vertical force (f_ext excluded), from the fast derivative
+            lift_n = (self._xdot_fast(self.x.tolist(), c)[5] + GRAVITY_M_S2) * c["mass"] - c["f_ext"][2]
+            if lift_n <= c["mass"] * GRAVITY_M_S2:
                 self._rest_on_ground()
                 self.t_s += dt
                 return self.state()
