@@ -173,9 +173,13 @@ def test_that_a_motor_losing_30_percent_is_reported_and_the_flight_goes_on(tmp_p
     err = tracking_error_m(rig.truth(), t, log["/reference"].array("pos_enu_m"))
     t_fault = reports[0]["t_s"]
     window = (t > t_fault - 2) & (t < t_fault + 4)
-    assert np.isfinite(err[window]).all() and window.sum() > 500
-    print(f"\n[motor loss] truth tracking error around the fault: max {np.max(err[window]) * 1e3:.1f} mm")
-    assert np.max(err[window]) < 0.2
+    # The truth recording is NaN across a sim stall > 0.1 s (sim/truth_log.py): judge the rows it covers,
+    # and require it to cover nearly all of the window.
+    judged = err[window][np.isfinite(err[window])]
+    assert window.sum() > 500 and judged.size > 0.9 * window.sum(), (window.sum(), judged.size)
+    print(f"\n[motor loss] truth tracking error around the fault: max {np.max(judged) * 1e3:.1f} mm "
+          f"({judged.size} of {window.sum()} steps judged)")
+    assert np.max(judged) < 0.2
 
 
 def test_that_the_service_flies_signed_and_never_logs_the_signing_key(tmp_path):
