@@ -69,6 +69,17 @@ class MavlinkSection(_S):
     state_timeout_s: PosFloat = 0.1              # no state estimate for this long = state dropout
     signing_key_file: str | None = None          # file holding 64 hex chars; never logged
     allow_insecure: bool = False                 # true: a UDP url off loopback without signing is allowed
+    # Message rates asked of the autopilot at start (MAV_CMD_SET_MESSAGE_INTERVAL): a PX4 companion
+    # link sends ODOMETRY at 30 Hz unless asked; the loop steps on each state. {} asks nothing.
+    request_rates_hz: dict[str, float] = msgspec.field(default_factory=lambda: {"ODOMETRY": 100.0})
+
+    def __post_init__(self):
+        from onboard.mavlink.streams import check_rates
+
+        try:
+            check_rates(self.request_rates_hz)
+        except ValueError as exc:
+            raise msgspec.ValidationError(str(exc)) from None
 
 
 class ServoSection(_S):

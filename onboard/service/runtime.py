@@ -98,6 +98,9 @@ class Service:
         self.autopilot_info = ensure_offboard_supported(self.link, self.mavlink_section.offboard_mode,
                                                         self.mavlink_section.px4_mixer)
         log.info("autopilot: %s", self.autopilot_info.summary())
+        from onboard.mavlink.streams import request_rates
+
+        self.stream_requests = request_rates(self.link, self.mavlink_section.request_rates_hz)
         self.autopilot = AutopilotPortAdapter(self.link)
         if cfg.mocap.enabled:
             from onboard.mocap.forward import vision_fusion_problems

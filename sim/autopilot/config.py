@@ -75,7 +75,9 @@ class SimCfg(_S):
 
 
 def _default_onboard_streams() -> dict[str, float]:
-    return {"ODOMETRY": 100.0, "LOCAL_POSITION_NED": 100.0, "ATTITUDE_QUATERNION": 100.0,
+    # PX4's MAV_MODE onboard defaults (mavlink_main.cpp) for the state: a companion that needs
+    # more asks with MAV_CMD_SET_MESSAGE_INTERVAL (the onboard service asks ODOMETRY at 100 Hz).
+    return {"ODOMETRY": 30.0, "LOCAL_POSITION_NED": 30.0, "ATTITUDE_QUATERNION": 50.0,
             "HIGHRES_IMU": 50.0, "SYS_STATUS": 2.0, "BATTERY_STATUS": 2.0, "EXTENDED_SYS_STATE": 5.0,
             "ACTUATOR_OUTPUT_STATUS": 10.0, "HOME_POSITION": 0.5, "NAMED_VALUE_INT": 1.0}
 

@@ -152,6 +152,14 @@ def sim_vehicle(processes, tmp_path):
         nonlocal count
         count += 1
         cfg = {"schema_version": 1, **(config or {})}
+        # The tests drive the link themselves, without the service that asks the autopilot for
+        # 100 Hz ODOMETRY at start (onboard/mavlink/streams.py): the sim streams it at 100 Hz.
+        mav = cfg.setdefault("mavlink", {})
+        if "onboard_streams" not in mav:
+            mav["onboard_streams"] = {"ODOMETRY": 100.0, "LOCAL_POSITION_NED": 100.0, "ATTITUDE_QUATERNION": 100.0,
+                                      "HIGHRES_IMU": 50.0, "SYS_STATUS": 2.0, "BATTERY_STATUS": 2.0,
+                                      "EXTENDED_SYS_STATE": 5.0, "ACTUATOR_OUTPUT_STATUS": 10.0,
+                                      "HOME_POSITION": 0.5, "NAMED_VALUE_INT": 1.0}
         cfg_path = tmp_path / f"sim_vehicle_{count}.toml"
         cfg_path.write_text(to_toml(cfg))
         status_path = tmp_path / f"sim_status_{count}.json"

@@ -12,7 +12,7 @@ EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "sim_vehicle.toml"
 def test_that_the_example_config_loads_into_typed_objects():
     cfg = load_config(EXAMPLE)
     assert cfg.mavlink.onboard_target.endswith(":14540")
-    assert cfg.mavlink.onboard_streams["ODOMETRY"] >= 100
+    assert cfg.mavlink.onboard_streams["ODOMETRY"] == 30   # PX4's companion-link default; the service asks 100 Hz
 
 
 @pytest.mark.parametrize("raw, field", [
