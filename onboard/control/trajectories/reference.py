@@ -17,8 +17,8 @@ from onboard.model.vehicle import Payload, VehicleModel
 class ReferenceBuilder:
     """Samples ``trajectory`` and ``size_profile`` every ``dt_s`` over ``horizon`` stages.
 
-    The size polynomial of the model (exact in L) is computed once per payload, so one call costs
-    a handful of vectorised numpy operations (about 0.15 ms for N = 20 on the project machine).
+    The size polynomial of the model (exact in L) is computed once per payload; the flatness and
+    the allocation run as CasADi kernels (onboard/control/kernels.py).
     """
 
     def __init__(self, model: VehicleModel, trajectory: Trajectory, size_profile: SizeProfile,

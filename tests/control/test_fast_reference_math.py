@@ -1,0 +1,147 @@
+"""The fast forms of the per-step reference math (CasADi kernels, onboard/control/kernels.py)
+compute the same numbers as their readable numpy reference forms, on random valid inputs and on
+the edge cases the numpy code handles (rotations > 139°, yaw wrap, degenerate thrust axes,
+clipping)."""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from onboard.control.trajectories import Figure8, FlatState, PeriodicMorph, ReferenceBuilder
+from onboard.control.trajectories.flatness import flat_state, flat_state_numpy, rotor_thrusts, rotor_thrusts_numpy
+from onboard.control.trajectories.template import FlatOutputs
+from onboard.model import VehicleModel, layout
+from onboard.model.allocation import spin_signs
+
+MODEL = VehicleModel.default()
+SPIN = spin_signs(MODEL.spin_ccw)
+RTOL = 1e-12
+FIELDS = ("rot", "quat_wxyz", "rate_flu_rad_s", "ang_acc_flu_rad_s2", "thrust_n", "torque_flu_nm")
+SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def assert_same(fast: np.ndarray, ref: np.ndarray, what: str) -> None:
+    """Equal to RTOL relative to the array's scale (NaN where the reference has NaN)."""
+    assert fast.shape == ref.shape, what
+    scale = max(1.0, float(np.nanmax(np.abs(ref)))) if np.isfinite(ref).any() else 1.0
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=RTOL * scale, equal_nan=True, err_msg=what)
+
+
+def random_flat(rng: np.random.Generator, m: int, acc_scale: float = 6.0, yaw_span: float = 12.0) -> FlatOutputs:
+    yaw = rng.uniform(-yaw_span, yaw_span) + np.cumsum(rng.normal(0, 0.3, m))   # wraps past ±π
+    return FlatOutputs(np.arange(m) * 0.05, rng.normal(0, 2, (m, 3)), rng.normal(0, 2, (m, 3)),
+                       rng.normal(0, acc_scale, (m, 3)), rng.normal(0, 10, (m, 3)), rng.normal(0, 30, (m, 3)),
+                       yaw, rng.normal(0, 1.5, m), rng.normal(0, 3, m))
+
+
+def random_params(rng: np.random.Generator, m: int, geometry_noise_m: float = 0.0) -> np.ndarray:
+    p = MODEL.stage_vectors(rng.uniform(MODEL.size_min_m, MODEL.size_max_m, m))
+    p[:, layout.SL_F_EXT] = rng.normal(0, 1.5, (m, 3))
+    p[:, layout.SL_TAU_EXT] = rng.normal(0, 0.05, (m, 3))
+    p[:, layout.SL_DRAG] *= rng.uniform(0, 2, (m, 1))
+    p[:, layout.SL_MOTOR_XY] += rng.normal(0, geometry_noise_m, (m, 8))
+    p[:, layout.SL_COG] += rng.normal(0, geometry_noise_m, (m, 3))
+    return p
+
+
+def assert_same_flat_state(fast: FlatState, ref: FlatState) -> None:
+    for name in FIELDS:
+        assert_same(getattr(fast, name), getattr(ref, name), name)
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1), m=st.sampled_from([1, 2, 21]), use_drag=st.booleans(),
+       acc_scale=st.sampled_from([1.0, 6.0, 20.0]))
+def test_that_flat_state_equals_its_numpy_form_on_random_flat_outputs(seed, m, use_drag, acc_scale):
+    rng = np.random.default_rng(seed)
+    flat, params = random_flat(rng, m, acc_scale), random_params(rng, m)
+    with np.errstate(all="ignore"):
+        assert_same_flat_state(flat_state(flat, params, use_drag), flat_state_numpy(flat, params, use_drag))
+
+
+def test_that_flat_state_takes_the_slow_quaternion_path_for_rotations_beyond_139_degrees():
+    rng = np.random.default_rng(7)
+    flat = random_flat(rng, 21, acc_scale=1.0)
+    flat.acc_enu_m_s2[:, 2] = -20.0                      # thrust axis pointing down: the vehicle upside down
+    flat.yaw_rad[:] = np.linspace(-4.0, 4.0, 21)          # through 180° of heading, past ±π
+    params = random_params(rng, 21)
+    ref = flat_state_numpy(flat, params)
+    assert np.trace(ref.rot, axis1=1, axis2=2).min() < -0.5     # the case the fast path must not take
+    assert_same_flat_state(flat_state(flat, params), ref)
+    signs = np.sign(np.sum(ref.quat_wxyz[1:] * ref.quat_wxyz[:-1], axis=1))
+    assert np.all(signs > 0)                              # and the signs stay continuous
+
+
+def test_that_flat_state_gives_nan_where_numpy_does_for_a_zero_thrust_axis():
+    rng = np.random.default_rng(8)
+    flat, params = random_flat(rng, 21), random_params(rng, 21)
+    params[:, layout.SL_F_EXT] = 0.0
+    params[:, layout.SL_DRAG] = 0.0
+    flat.acc_enu_m_s2[3] = [0.0, 0.0, -9.81]             # free fall at row 3: no thrust direction
+    with np.errstate(all="ignore"):
+        ref = flat_state_numpy(flat, params)
+        fast = flat_state(flat, params)
+    assert np.isnan(ref.rot[3]).all()
+    assert_same_flat_state(fast, ref)
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1), m=st.sampled_from([1, 21]), limits=st.sampled_from([(0.0, 6.5), (1.0, 3.0)]))
+def test_that_rotor_thrusts_equal_their_numpy_form_with_clipping_and_any_geometry(seed, m, limits):
+    rng = np.random.default_rng(seed)
+    params = random_params(rng, m, geometry_noise_m=0.03)
+    thrust = rng.uniform(0.0, 25.0, m)
+    torque = rng.normal(0, 0.5, (m, 3))
+    fast = rotor_thrusts(params, thrust, torque, SPIN, *limits)
+    ref = rotor_thrusts_numpy(params, thrust, torque, SPIN, *limits)
+    assert_same(fast, ref, "thrusts")
+    if limits == (1.0, 3.0):
+        assert fast.min() >= 1.0 and fast.max() <= 3.0
+
+
+def test_that_the_kernels_are_safe_to_call_from_two_threads_at_once():
+    rng = np.random.default_rng(9)
+    cases = [(random_flat(rng, 21), random_params(rng, 21)) for _ in range(2)]
+    expected = [flat_state_numpy(f, p) for f, p in cases]
+    errors = []
+
+    def run(i):
+        try:
+            for _ in range(200):
+                assert_same_flat_state(flat_state(*cases[i]), expected[i])
+        except AssertionError as exc:       # reported below (an exception in a thread is lost)
+            errors.append(exc)
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30.0)
+    assert not errors
+
+
+def test_that_the_reference_builder_returns_fresh_arrays_every_call():
+    rb = ReferenceBuilder(MODEL, Figure8(v_max_m_s=2.0), PeriodicMorph())
+    w1, _ = rb.build(4.0)
+    q1, t1 = w1.quat_wxyz.copy(), w1.thrusts_n.copy()
+    w2, _ = rb.build(4.5)
+    np.testing.assert_array_equal(w1.quat_wxyz, q1)     # a later call does not overwrite a kept window
+    np.testing.assert_array_equal(w1.thrusts_n, t1)
+    assert not np.allclose(w2.quat_wxyz, q1)
+
+
+@pytest.mark.parametrize("t_s", [0.5, 4.0, 9.3])
+def test_that_the_reference_window_equals_the_numpy_form_along_a_figure8(t_s):
+    rb = ReferenceBuilder(MODEL, Figure8(v_max_m_s=2.0), PeriodicMorph())
+    window, params = rb.build(t_s, size_now_m=0.33)
+    flat = rb.trajectory.sample(t_s + np.arange(21) * rb.dt_s)
+    ref = flat_state_numpy(flat, params)
+    assert_same(window.quat_wxyz, ref.quat_wxyz, "quat")
+    assert_same(window.rate_flu_rad_s, ref.rate_flu_rad_s, "rate")
+    cfg = MODEL.config.rotor
+    assert_same(window.thrusts_n, rotor_thrusts_numpy(params, ref.thrust_n, ref.torque_flu_nm, SPIN,
+                                                      cfg.thrust_min_n, cfg.thrust_max_n), "thrusts")
