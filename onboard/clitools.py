@@ -104,7 +104,7 @@ def _build(parser: argparse.ArgumentParser, table: CommandTable, dest: str) -> _
     for name, entry in table.items():
         if isinstance(entry, str):
             verb = Verb.parse(name, entry)
-            p = sub.add_parser(name, help=verb.help or None, description=verb.help or None)
+            p = sub.add_parser(name, help=(verb.help or "").replace("%", "%%") or None, description=verb.help or None)
             p.set_defaults(cli_verb=verb)
             tree[name] = (p, verb)
         else:
