@@ -14,6 +14,7 @@ MAV_STATE_EMERGENCY, ``crashed`` and ``crash_reason`` in the status file. Stops 
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import logging
 import math
@@ -78,6 +79,7 @@ class SimVehicle(StartedInContext):
         self.steps = 0
         self.overruns = 0
         self.max_lateness_s = 0.0
+        self._tick_s: collections.deque[float] = collections.deque(maxlen=5000)   # wall time of each step's work
         self.nonfinite_commands = 0
         self.world: World | None = None
         self.failures: list[str] = []
@@ -247,13 +249,16 @@ class SimVehicle(StartedInContext):
         while not self._stop.is_set():
             if duration_s is not None and self.steps * self.dt_s >= duration_s:
                 break
+            t_tick = time.monotonic()
             self.tick()
             if self.truth_log is not None:
                 self.truth_log.record(self.steps, self.steps * self.dt_s, self.plant.state)
             if self.steps % status_every == 0 and self.status_file is not None:
                 self._write_status()
+            now = time.monotonic()
+            self._tick_s.append(now - t_tick)
             deadline = t0 + self.steps * self.dt_s
-            lateness = time.monotonic() - deadline
+            lateness = now - deadline
             if lateness > 0:
                 if lateness > self.dt_s:
                     self.overruns += 1
@@ -403,11 +408,20 @@ class SimVehicle(StartedInContext):
             "commands_received": self.server.commands_received,
             "loop": {"steps": self.steps, "overruns": self.overruns,
                      "max_lateness_ms": round(self.max_lateness_s * 1000, 3),
+                     "tick_ms": self._tick_summary_ms(),
                      "nonfinite_commands": self.nonfinite_commands},
             "world": self.world_status(),
             "failed": self.failed,
             "failures": self.failures[-10:],
         }
+
+    def _tick_summary_ms(self) -> dict | None:
+        """The last 5000 steps' work (wall time, so a descheduled step shows as a long one)."""
+        if not self._tick_s:
+            return None
+        t = np.asarray(self._tick_s) * 1e3
+        return {"median": round(float(np.median(t)), 3), "p99": round(float(np.percentile(t, 99)), 3),
+                "max": round(float(t.max()), 3), "budget": round(self.dt_s * 1e3, 3)}
 
     def _estimate_status(self) -> dict:
         now = self.steps * self.dt_s

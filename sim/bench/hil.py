@@ -522,6 +522,7 @@ def measure_flight(args, pinned: bool = True) -> dict:
         "processes": sampler.summary(t0, t1),
         "links": links,
         "sim": {"overruns": sim_status["loop"]["overruns"], "max_lateness_ms": sim_status["loop"]["max_lateness_ms"],
+                "steps": sim_status["loop"]["steps"], "tick_ms": sim_status["loop"].get("tick_ms"),
                 "crashed": sim_status["crashed"], "failed": sim_status["failed"]},
         "machine": {"cpus": os.cpu_count(), "loadavg_1min_before": round(load_before[0], 2),
                     "loadavg_1min_after": round(os.getloadavg()[0], 2)},
@@ -584,7 +585,11 @@ def _table(r: dict) -> None:
                           "above its 2 s minimum)"],
         ["tracking error mean / max", f"{r['tracking_error_m']['mean']:.3f} / {r['tracking_error_m']['max']:.3f} m "
                                       "(sim truth vs reference)"],
-        ["sim overruns", f"{r['sim']['overruns']} (max lateness {r['sim']['max_lateness_ms']:.1f} ms)"],
+        ["sim overruns", f"{r['sim']['overruns']} of {r['sim']['steps']} steps (max lateness "
+                         f"{r['sim']['max_lateness_ms']:.1f} ms)"],
+        ["sim step work median / p99", "n/a" if not r['sim']['tick_ms'] else
+         f"{r['sim']['tick_ms']['median']:.3f} / {r['sim']['tick_ms']['p99']:.3f} ms "
+         f"(budget {r['sim']['tick_ms']['budget']:.1f} ms)"],
     ]
     print_table(["metric", "value"], rows, title="HIL flight (sim + onboard service, separate processes)")
     print()
