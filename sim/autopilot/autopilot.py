@@ -152,12 +152,25 @@ class Autopilot:
             self._guided_timed_out = False
             self.report(5, "guided: attitude targets back")
 
+    def _mode_needs_position(self, mode: FlightMode) -> bool:
+        """PX4: the modes of NEEDS_LOCAL_POSITION; ArduCopter: its own (GUIDED_NOGPS, STABILIZE and
+        ALT_HOLD arm and fly without a position estimate)."""
+        if self.fw.ardupilot:
+            from onboard.mavlink.ardupilot import copter_mode_for
+
+            copter = self.fw.copter_mode or copter_mode_for(mode)
+            return copter is not None and copter.name in ("GUIDED", "LOITER", "POSHOLD", "AUTO", "RTL", "BRAKE")
+        return mode in NEEDS_LOCAL_POSITION
+
     def arm(self, now_s: float, est: Estimate | None) -> Result:
         if self.armed:
             return Result.ACCEPTED
         if self.crashed or not self.landed:
             return Result.DENIED
-        if not self.local_position_valid and self.mode in NEEDS_LOCAL_POSITION:
+        if not self.local_position_valid and self._mode_needs_position(self.mode):
+            if self.fw.ardupilot:   # AP_Arming_Copter::mandatory_gps_checks; arming answers FAILED
+                self.report(2, "PreArm: Need Position Estimate")
+                return Result.FAILED
             self.report(2, "Preflight Fail: No valid local position estimate")
             self.report(2, "Arming denied: Resolve system health failures first")
             return Result.TEMPORARILY_REJECTED
@@ -195,7 +208,8 @@ class Autopilot:
     def request_mode(self, mode: FlightMode, now_s: float, est: Estimate | None) -> Result:
         if mode not in SETTABLE_MODES:
             return Result.UNSUPPORTED
-        if not self.local_position_valid and mode in NEEDS_LOCAL_POSITION:
+        if not self.local_position_valid and not self.fw.ardupilot and mode in NEEDS_LOCAL_POSITION:
+            # (ArduCopter's own rule and text are in MavlinkServer._copter_mode)
             self.report(2, f"Switching to {PX4_MODE_NAMES[mode]} is currently not available")
             return Result.TEMPORARILY_REJECTED
         if mode == FlightMode.OFFBOARD and self.fw.stream_needed_to_enter_offboard \

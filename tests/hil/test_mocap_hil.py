@@ -84,6 +84,28 @@ def test_that_without_vision_arming_and_offboard_are_refused_with_px4s_status_te
     assert not st["armed"] and st["estimate"]["source"] == "ev" and not st["estimate"]["local_position_valid"]
 
 
+def test_that_without_vision_arducopter_refuses_arming_and_guided_with_its_own_texts(sim_vehicle):
+    from onboard.mavlink.ardupilot import CopterMode
+    from onboard.mavlink.config import MavlinkLinkConfig
+    from onboard.mavlink.link import CommandRejected, MavlinkLink
+    from onboard.mavlink.px4 import FlightMode
+
+    sim = sim_vehicle(estimate="ev", extra_args=("--autopilot", "ardupilot-4.5"))
+    with MavlinkLink(MavlinkLinkConfig(url=sim.onboard_url)) as link:
+        link.wait_connected(10.0)
+        with pytest.raises(CommandRejected) as mode:      # GUIDED needs a position estimate
+            link._command_ok(176, (1, int(CopterMode.GUIDED), 0), 3.0)
+        with pytest.raises(CommandRejected) as arm:       # in POSHOLD (the sim's start mode) too
+            link.arm(3.0)
+        link.set_mode(FlightMode.OFFBOARD, 3.0)           # GUIDED_NOGPS: no position needed, accepted
+        texts = wait_until(lambda: (t := link.autopilot_status().status_texts)
+                           and "PreArm: Need Position Estimate" in t and t, 3.0, "the texts")
+    assert (arm.value.result, mode.value.result) == (4, 2)   # MAV_RESULT_FAILED, MAV_RESULT_DENIED
+    assert "Mode change to GUIDED failed: requires position" in texts
+    assert not any("Preflight Fail" in t or "Arming denied" in t for t in texts), texts   # no PX4 texts
+    assert not sim.status()["armed"]
+
+
 def test_that_mavsdk_connects_and_reads_telemetry_from_the_sim_waiting_for_vision(sim_vehicle):
     pytest.importorskip("mavsdk.asyncio")
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
