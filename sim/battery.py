@@ -126,21 +126,23 @@ class Battery:
                 or self.voltage_v / self.config.cells <= self.config.cutoff_cell_v)
 
 
-def hover_endurance_s(model, size_m: float, config: BatteryConfig | None = None, dt_s: float = 0.01,
-                      max_s: float = 3600.0, payload_kg: float = 0.0) -> float:
+def hover_endurance_s(size_m: float, config: BatteryConfig | None = None, dt_s: float = 0.01,
+                      max_s: float = 3600.0, payload_kg: float = 0.0, vehicle=None) -> float:
     """Simulated hover time at ``size_m`` (carrying ``payload_kg``) until the battery is depleted
     (faster than real time).
 
-    Hover thrusts come from the model's allocation (zero torque, weight-balancing thrust).
+    Hover thrusts come from the true vehicle's own allocation (``vehicle``, default the sim's
+    sim/truth_vehicle.toml: zero torque, weight-balancing thrust about its COG).
     """
-    from onboard.model.allocation import wrench_to_thrusts
+    from sim.plant_types import GRAVITY_M_S2
+    from sim.truth_vehicle import allocate, load_truth_vehicle
 
     config = config or BatteryConfig()
-    p = model.at(size_m)
-    weight_n = p.hover_thrust_n * (p.mass_kg + payload_kg) / p.mass_kg
-    thrusts = wrench_to_thrusts(p.allocation, weight_n, np.zeros(3), p.thrust_min_n,
-                                p.thrust_max_n).thrusts_n
-    battery = Battery(config, PowerModel(config.power, model.size_min_m, model.size_max_m))
+    v = vehicle if vehicle is not None else load_truth_vehicle()
+    mass_kg = v.nominal_mass_properties(size_m)[0]
+    thrusts = allocate(np.linalg.inv(v.allocation_matrix(size_m)), (mass_kg + payload_kg) * GRAVITY_M_S2,
+                       np.zeros(3), 0.0, v.motor_thrust_full_scale_n)
+    battery = Battery(config, PowerModel(config.power, v.size_min_m, v.size_max_m))
     power_w = battery.power.power_w(thrusts, size_m)
     t = 0.0
     while not battery.depleted and t < max_s:

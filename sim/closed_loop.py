@@ -3,9 +3,9 @@
 The truth plant runs at its own step (2 ms); the controller runs every ``control_period_s``
 (10 ms). The size follows the servo's first-order model toward the planned profile L_ref(t).
 
-- ``profile`` ideal (or None): :class:`sim.plant.Plant`, the controller's own model with an
-  optional mismatch; the controller measures the truth plus white noise, without delay, and its
-  command acts at once.
+- ``profile`` ideal (or None): :class:`sim.plant.Plant`, the sim's own physics with the realism
+  off and an optional mismatch; the controller measures the truth plus white noise, without
+  delay, and its command acts at once.
 - ``profile`` realistic: :class:`sim.physics.RealisticPlant` (its own physics, the truth drawn
   by ``seed``), :class:`sim.sensing.SensorSuite` (mocap at 120 Hz with latency, differentiated
   velocity, gyro bias, the size through the servo board) and :class:`sim.sensing.CommandDelay`
@@ -114,8 +114,7 @@ def run_closed_loop(controller: Controller, reference: Callable[[float, float], 
     ref0 = reference(0.0, config.initial_size_m or model.size_max_m)
     start = np.asarray(config.initial_pos_enu_m if config.initial_pos_enu_m is not None else ref0.pos_enu_m[0])
     size0 = config.initial_size_m if config.initial_size_m is not None else float(ref0.size_m[0])
-    plant = make_plant(config.profile or PlantProfile(), model, config.seed, config.plant, initial_size_m=size0,
-                       initial_pos_enu_m=start)
+    plant = make_plant(config.profile, config.seed, config.plant, initial_size_m=size0, initial_pos_enu_m=start)
     x0 = np.zeros(13)
     x0[0:3] = start
     x0[3:6] = ref0.vel_enu_m_s[0] if config.initial_pos_enu_m is None else 0.0

@@ -61,7 +61,7 @@ class Sim:
         self.model = model or VehicleModel.default()
         cfg = load_world(world) if isinstance(world, str) else (
             world or WorldConfig(schema_version=1, name="empty"))
-        self.world = World(cfg, self.model)
+        self.world = World(cfg)   # the sim's own true vehicle, not the controller's model
         start, yaw = self.world.start_pose(start_pos_enu_m)   # default: the world's [start]
         self.world.check_start(start, yaw, self.model.size_max_m)
         self.plant = self.world.make_plant(PlantConfig(mismatch=mismatch), initial_pos_enu_m=start,

@@ -1,24 +1,28 @@
 """The realistic truth plant: the simulator's own physics, independent of the controller's model.
 
-Nothing here imports onboard.model: the nominal values come from the profile
-(sim/profiles/realistic.toml, each with its source), and the truth of one flight is drawn per
-seed around them (:class:`Truth`). State x = [pos_enu_m, vel_enu_m_s, quat_wxyz (body FLU →
+Nothing here imports onboard.model: the nominal values come from the sim's vehicle description
+(sim/truth_vehicle.toml, each with its source) as the profile gives it, and the truth of one
+flight is drawn per seed around them (:class:`Truth`). The ``ideal`` profile flies this same
+physics with the realism switched off (sim/profiles/ideal.toml). State x = [pos_enu_m, vel_enu_m_s, quat_wxyz (body FLU →
 world ENU), rate_flu_rad_s] plus the four rotor speeds (rad/s).
 
-- Rotors: first-order speed states, faster up than down (tau_up < tau_down); thrust
+- Rotors (``rotor.lag = "speed"``): first-order speed states, faster up than down (tau_up < tau_down); thrust
   k_t,j Ω_j² with a per-motor k_t spread, along a tilted axis; the command is a rotor speed
   (thrust → speed with the NOMINAL k_t, quantised to the ESC protocol's steps); the achievable
   speed falls with the loaded battery voltage: t_max ∝ V^1.694 (Fast-Drone-250's fitted model).
+  With ``rotor.lag = "thrust"`` (the ideal profile) each thrust follows one first-order lag.
 - Aerodynamics as RotorPy (Folk et al.) models them, per rotor at the local airspeed
   v_j = v_B + ω × r_j: rotor drag H_j = −Ω_j diag(k_d, k_d, k_z) v_j (the z term is the induced
   inflow), translational lift k_h (v_jx² + v_jy²), flapping moment −k_flap Ω_j (v_j × e_z);
   quadratic frame drag −|v_B| C_D v_B; a thrust loss at S size that grows as the gaps close
-  (blocked inflow); ground effect 1/(1 − (R/4z)²) per rotor (Cheeseman-Bennett, z ≥ R/2).
-- Rigid body: ω̇ = J⁻¹(τ − ω × Jω − J̇ω), J̇ = dJ/dL · L̇ while the size changes.
+  (blocked inflow); ground effect 1/(1 − (R/4z)²) per rotor (Cheeseman-Bennett, z ≥ R/2);
+  a linear body drag −D v_B (the ideal profile's only drag).
+- Rigid body: ω̇ = J⁻¹(τ − ω × Jω − J̇ω), J̇ = dJ/dL · L̇ while the size changes (the J̇ω
+  term with ``[rigid_body] inertia_rate_torque``; the ideal profile leaves it out, as the model does).
   (The COG moves by < 1 cm over a full morph; the momentum of that motion is neglected.)
 
-Same public interface as :class:`sim.plant.Plant`, so the closed-loop simulator, the HIL
-vehicle and the world use either.
+:class:`sim.plant.Plant` is this plant with the ideal profile; the closed-loop simulator, the
+HIL vehicle and the world use either profile through :func:`sim.profile.make_plant`.
 """
 from __future__ import annotations
 
@@ -29,11 +33,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.frames import rotmat_from_quat  # pure math (one home); the physics here is the sim's own
-from sim.plant_types import GroundContact, PlantConfig, PlantState
+from sim.plant_types import GRAVITY_M_S2, GroundContact, Mismatch, PlantConfig, PlantState
 from sim.profile import PlantProfile
+from sim.truth_vehicle import CORNER_SIGNS, inertia_matrix, mass_properties_at
 
-GRAVITY_M_S2 = 9.81
-CORNER_SIGNS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])   # modules 1..4
 E_Z = np.array([0.0, 0.0, 1.0])
 
 
@@ -49,11 +52,6 @@ def quat_rate(q: np.ndarray, w: np.ndarray) -> np.ndarray:
     ])
 
 
-def _inertia(v) -> np.ndarray:
-    jxx, jyy, jzz, jxy, jxz, jyz = (float(x) for x in v)
-    return np.array([[jxx, jxy, jxz], [jxy, jyy, jyz], [jxz, jyz, jzz]])
-
-
 def _scaled(j: np.ndarray, axis_scale: np.ndarray) -> np.ndarray:
     """Scale the principal moments per axis; products of inertia by the geometric mean."""
     s = np.sqrt(np.outer(axis_scale, axis_scale))
@@ -65,9 +63,9 @@ class Truth:
     """The truth of one flight: nominal values perturbed by one seed's draw.
 
     Inertia per axis at S and L are scaled independently (so the size-dependence has a different
-    shape from the nominal one), J(L) interpolates in L² between them (parts move with their
-    corners, so J about the centre is a + b L²); the COG offset is drawn at S and at L and
-    interpolated linearly in L.
+    shape from the nominal one), the middle size by their mean; J(L) is the quadratic through S,
+    (S+L)/2 and L (parts ride on their corners, positions affine in L); the COG offset is drawn at
+    S and at L and interpolated linearly in L.
     """
 
     mass_kg: float
@@ -79,20 +77,24 @@ class Truth:
     thrust_axes: np.ndarray      # (4, 3) unit thrust axes (tilted), body FLU
     k_t: np.ndarray              # (4,) N/(rad/s)²
     seed: int | None
+    inertia_m: np.ndarray | None = None   # (3, 3) at (S+L)/2 (J quadratic in L), or None
 
     @classmethod
     def draw(cls, profile: PlantProfile, seed: int | None) -> "Truth":
         b, u = profile.body, profile.uncertainty
-        jl, js = _inertia(b.inertia_l_kg_m2), _inertia(b.inertia_s_kg_m2)
+        jl, js = inertia_matrix(b.inertia_l_kg_m2), inertia_matrix(b.inertia_s_kg_m2)
+        jm = None if b.inertia_m_kg_m2 is None else inertia_matrix(b.inertia_m_kg_m2)
         cl, cs = np.asarray(b.cog_l_m, float), np.asarray(b.cog_s_m, float)
         k_t = np.full(4, profile.rotor.k_t_n_per_rad_s2)
         axes = np.tile(E_Z, (4, 1))
         if seed is None:      # the nominal vehicle
-            return cls(b.mass_kg, js, jl, cs, cl, np.zeros((4, 3)), axes, k_t, None)
+            return cls(b.mass_kg, js, jl, cs, cl, np.zeros((4, 3)), axes, k_t, None, jm)
         rng = np.random.default_rng([20261218, int(seed)])
         m = b.mass_kg * (1 + float(np.clip(rng.normal(0, u.mass_sigma_frac), -u.mass_bound_frac, u.mass_bound_frac)))
-        js = _scaled(js, 1 + rng.uniform(-u.inertia_bound_frac, u.inertia_bound_frac, 3))
-        jl = _scaled(jl, 1 + rng.uniform(-u.inertia_bound_frac, u.inertia_bound_frac, 3))
+        scale_s = 1 + rng.uniform(-u.inertia_bound_frac, u.inertia_bound_frac, 3)
+        scale_l = 1 + rng.uniform(-u.inertia_bound_frac, u.inertia_bound_frac, 3)
+        js, jl = _scaled(js, scale_s), _scaled(jl, scale_l)
+        jm = None if jm is None else _scaled(jm, 0.5 * (scale_s + scale_l))   # the middle between them
         cs = cs + np.clip(rng.normal(0, u.cog_sigma_m, 3), -u.cog_bound_m, u.cog_bound_m) * [1, 1, 0.4]
         cl = cl + np.clip(rng.normal(0, u.cog_sigma_m, 3), -u.cog_bound_m, u.cog_bound_m) * [1, 1, 0.4]
         off = np.column_stack([rng.uniform(-u.motor_position_bound_m, u.motor_position_bound_m, (4, 2)), np.zeros(4)])
@@ -100,7 +102,17 @@ class Truth:
         az = rng.uniform(0, 2 * np.pi, 4)
         axes = np.column_stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)])
         k_t = k_t * (1 + np.clip(rng.normal(0, u.k_t_spread_frac, 4), -3 * u.k_t_spread_frac, 3 * u.k_t_spread_frac))
-        return cls(m, js, jl, cs, cl, off, axes, k_t, int(seed))
+        return cls(m, js, jl, cs, cl, off, axes, k_t, int(seed), jm)
+
+    def with_mismatch(self, mm: Mismatch) -> "Truth":
+        """A deliberate difference from the nominal vehicle (tests, the ideal gap bench): mass and
+        inertia scaled, the COG shifted at every size."""
+        if mm == Mismatch():
+            return self
+        off = np.asarray(mm.cog_offset_m, dtype=float)
+        return Truth(self.mass_kg * mm.mass_scale, self.inertia_s * mm.inertia_scale, self.inertia_l * mm.inertia_scale,
+                     self.cog_s_m + off, self.cog_l_m + off, self.motor_offset_m, self.thrust_axes, self.k_t, self.seed,
+                     None if self.inertia_m is None else self.inertia_m * mm.inertia_scale)
 
     def to_dict(self) -> dict:
         return {"mass_kg": self.mass_kg, "inertia_s_kg_m2": self.inertia_s.round(6).tolist(),
@@ -120,7 +132,7 @@ class RealisticPlant(GroundContact):
         self.profile = profile
         self.profile_name = profile.name
         self.config = config or PlantConfig()
-        self.truth = Truth.draw(profile, seed)
+        self.truth = Truth.draw(profile, seed).with_mismatch(self.config.mismatch)
         b, r = profile.body, profile.rotor
         self.size_min_m, self.size_max_m = b.size_min_m, b.size_max_m
         self._size_source = size_source
@@ -208,23 +220,8 @@ class RealisticPlant(GroundContact):
         if self._mass_props_cache is not None and self._mass_props_cache[0] == key:
             return self._mass_props_cache[1]
         tr, b = self.truth, self.profile.body
-        lo, hi = self.size_min_m, self.size_max_m
-        w2 = (s * s - lo * lo) / (hi * hi - lo * lo)
-        dw2 = 2 * s / (hi * hi - lo * lo)
-        w1 = (s - lo) / (hi - lo)
-        inertia = tr.inertia_s + w2 * (tr.inertia_l - tr.inertia_s)
-        dj = dw2 * (tr.inertia_l - tr.inertia_s)
-        cog = tr.cog_s_m + w1 * (tr.cog_l_m - tr.cog_s_m)
-        mass = tr.mass_kg
-        p = self.payload
-        if p is not None and p.mass_kg > 0:
-            m_p, off = float(p.mass_kg), np.asarray(p.offset_m, float)
-            total = mass + m_p
-            cog_new = (mass * cog + m_p * off) / total
-            d1, d2 = cog - cog_new, off - cog_new
-            inertia = (inertia + mass * (d1 @ d1 * np.eye(3) - np.outer(d1, d1))
-                       + np.asarray(p.inertia_kg_m2, float) + m_p * (d2 @ d2 * np.eye(3) - np.outer(d2, d2)))
-            mass, cog = total, cog_new
+        mass, inertia, cog, dj = mass_properties_at(s, self.size_min_m, self.size_max_m, tr.mass_kg, tr.inertia_s,
+                                                    tr.inertia_l, tr.cog_s_m, tr.cog_l_m, self.payload, tr.inertia_m)
         half = s / 2 - b.motor_inset_m
         hubs = np.column_stack([CORNER_SIGNS * half, np.full(4, b.motor_z_m)]) + tr.motor_offset_m
         out = (mass, inertia, cog, dj, hubs)
@@ -277,6 +274,8 @@ class RealisticPlant(GroundContact):
             return out
         a, r = self.profile.aero, self.profile.rotor
         mass, inertia, cog, dj, hubs = self.mass_properties(size_m)
+        if not self.profile.rigid_body.inertia_rate_torque:
+            dj = np.zeros((3, 3))
         arms = hubs - cog
         inv = np.linalg.inv(inertia)
         out = {
@@ -286,6 +285,7 @@ class RealisticPlant(GroundContact):
             "axes": self.truth.thrust_axes,
             "kdrag": np.array([a.rotor_drag_k_d_kg_rad, a.rotor_drag_k_d_kg_rad, a.induced_inflow_k_z_kg_rad]),
             "cd": np.asarray(a.frame_drag_c_d_n_s2_m2, dtype=float),
+            "lin": np.asarray(a.linear_drag_n_s_per_m, dtype=float), "lin_f": tuple(a.linear_drag_n_s_per_m),
             "yaw": self._spin * r.kappa_m,
             "ge": a.ground_effect, "radius": r.rotor_radius_m, "kh": a.translational_lift_k_h_kg_m,
             "kflap": a.flapping_k_flap_kg_m_rad,
@@ -334,7 +334,7 @@ class RealisticPlant(GroundContact):
             t = t + c["kh"] * (v_loc[:, 0] ** 2 + v_loc[:, 1] ** 2)
         f_each = t[:, None] * c["axes"] - c["om"][:, None] * (v_loc * c["kdrag"])
         speed = math.sqrt(v_b[0] * v_b[0] + v_b[1] * v_b[1] + v_b[2] * v_b[2])
-        force = f_each.sum(axis=0) - speed * c["cd"] * v_b
+        force = f_each.sum(axis=0) - speed * c["cd"] * v_b - c["lin"] * v_b
         ax_, ay_, az_ = c["arms_cols"]
         fx, fy, fz = f_each[:, 0], f_each[:, 1], f_each[:, 2]
         torque = np.array([ay_ @ fz - az_ @ fy, az_ @ fx - ax_ @ fz, ax_ @ fy - ay_ @ fx]) + (c["yaw"] * t) @ c["axes"]
@@ -389,9 +389,10 @@ class RealisticPlant(GroundContact):
             ty -= kflap * fly
         speed = math.sqrt(bx * bx + by * by + bz * bz)
         cdx, cdy, cdz = c["cd_f"]
-        fx -= speed * cdx * bx
-        fy -= speed * cdy * by
-        fz -= speed * cdz * bz
+        dx, dy, dz = c["lin_f"]
+        fx -= (speed * cdx + dx) * bx
+        fy -= (speed * cdy + dy) * by
+        fz -= (speed * cdz + dz) * bz
         m = c["mass"]
         fex, fey, fez = c["f_ext"]
         ax_w = (r00 * fx + r01 * fy + r02 * fz + fex) / m
@@ -456,6 +457,10 @@ class RealisticPlant(GroundContact):
         body integration holds over the step (second-order accurate in the thrust's timing)."""
         r = self.profile.rotor
         target = np.minimum(self.omega_cmd_rad_s, self.omega_max_rad_s()) if not self.crashed else np.zeros(4)
+        if r.lag == "thrust":   # one first-order lag on each thrust (Ω² ∝ thrust), up and down alike
+            now, goal = self.omega_rad_s ** 2, target ** 2
+            self.omega_rad_s = np.sqrt(goal + (now - goal) * math.exp(-dt / r.tau_up_s))
+            return np.sqrt(goal + (now - goal) * math.exp(-0.5 * dt / r.tau_up_s))
         up = target > self.omega_rad_s
         tau = np.where(up, r.tau_up_s, r.tau_down_s)
         gap = self.omega_rad_s - target

@@ -28,7 +28,6 @@ import numpy as np
 
 from onboard.errors import ConfigError
 from onboard.frames import quat_from_yaw
-from onboard.model import VehicleModel
 from sim.autopilot.autopilot import Autopilot
 from sim.autopilot.config import SimVehicleConfig, load_config, load_faults, parse_target
 from sim.autopilot.endpoint import UdpEndpoint
@@ -40,6 +39,7 @@ from sim.lifecycle import StartedInContext
 from sim.mocap.metrics import EstimateMetrics
 from sim.plant import PlantConfig
 from sim.profile import add_profile_argument, load_profile, make_plant
+from sim.truth_vehicle import load_truth_vehicle
 from sim.world import World, load_world
 
 log = logging.getLogger(__name__)
@@ -72,7 +72,7 @@ class SimVehicle(StartedInContext):
         self.status_file = Path(status_file) if status_file else None
         self.truth_log_path = Path(truth_log) if truth_log else None
         self.truth_log = None   # sim/truth_log.py: the true pose for the judge (tests, benches)
-        self.model = VehicleModel.default()
+        self.model = load_truth_vehicle()   # the sim's own vehicle description (not the controller's model)
         self.dt_s = 1.0 / config.sim.physics_rate_hz
         self.board = None
         self.endpoints: dict[str, UdpEndpoint] = {}
@@ -101,6 +101,8 @@ class SimVehicle(StartedInContext):
         if self.board is not None:
             self.board.start()
             size_source = self.board.size_m
+        self.profile = load_profile(c.sim.profile)
+        self.model = self.profile.vehicle()   # the true vehicle the profile flies
         if c.world.file:
             self.world = World(load_world(c.world.file), self.model)
             pos, yaw = self.world.start_pose(c.sim.initial_pos_enu_m, c.sim.initial_yaw_enu_rad)
@@ -109,9 +111,8 @@ class SimVehicle(StartedInContext):
             pos = np.asarray(c.sim.initial_pos_enu_m or (0.0, 0.0, 0.0), dtype=float)
             yaw = c.sim.initial_yaw_enu_rad or 0.0
         self.start_enu_m, self.start_yaw_rad = pos, yaw
-        self.profile = load_profile(c.sim.profile)
         # The realistic plant's speed ceiling follows this vehicle's battery (created below).
-        self.plant = make_plant(self.profile, self.model, c.sim.seed, PlantConfig(dt_s=self.dt_s),
+        self.plant = make_plant(self.profile, c.sim.seed, PlantConfig(dt_s=self.dt_s),
                                 size_source=size_source, initial_size_m=c.sim.initial_size_m,
                                 initial_pos_enu_m=pos, voltage_source=lambda: self.battery.voltage_v)
         x = self.plant.x.copy()

@@ -5,7 +5,7 @@ loop or the real-time sim vehicle alike).
 
 - **Vehicle solid:** the ring's four rim strips (outer square of side L, inner opening
   L − 2 rim_width, thickness ``vehicle.thickness_m``) and the four prop discs (GEMFAN 4023,
-  r = 50.8 mm, under the motors; from the vehicle model) at the vehicle's pose. Touching a wall or
+  r = 50.8 mm, under the motors; from the sim's vehicle description, sim/truth_vehicle.toml) at the vehicle's pose. Touching a wall or
   frame with either is a collision (the part is named).
 - **Floor:** the vehicle stands on feet ``vehicle.gear_height_m`` below its origin (the plant's
   ground is ``floor_z_m + gear_height_m``). A floor contact is a collision when it is faster than
@@ -24,7 +24,7 @@ loop or the real-time sim vehicle alike).
   footprint + 2 rim_width (:class:`ObstructableServo` from :meth:`World.make_plant`, the plant's
   own size model via :meth:`Plant.set_size_obstruction_m`, or a servo board's
   ``set_obstruction_min_size_m`` given to :meth:`World.attach`), the plant carries it as a
-  :class:`~onboard.model.Payload`. Opening the ring past the contact size drops it: it falls and
+  :class:`~sim.truth_vehicle.Payload`. Opening the ring past the contact size drops it: it falls and
   rests on the floor.
 - **Config:** versioned TOML (``sim/worlds/*.toml``), see :func:`load_world`.
 """
@@ -42,7 +42,8 @@ from onboard.errors import ConfigError
 from onboard.frames import rot_z, rotmat_from_quat  # pure math (one home); the physics here is the sim's own
 from onboard.interface.catalogue import PayloadObject, default_catalogue, shape_inertia
 from onboard.interface.missionfile import read_toml
-from onboard.model import GRAVITY_M_S2, Payload, VehicleModel
+from sim.plant_types import GRAVITY_M_S2
+from sim.truth_vehicle import Payload, TruthVehicle, load_truth_vehicle
 
 if TYPE_CHECKING:   # the plant (and casadi under it) only where a plant is made: the world's
     from sim.plant import Plant, PlantConfig   # geometry is read by ringrotor-gs view --world too
@@ -261,14 +262,14 @@ _CIRCLE = np.linspace(0.0, 2 * math.pi, 48, endpoint=False)
 _CIRCLE_CS = np.column_stack([np.cos(_CIRCLE), np.sin(_CIRCLE), np.zeros_like(_CIRCLE)])
 
 
-def prop_discs(pos_enu_m, rot: np.ndarray, model: VehicleModel, size_m: float,
+def prop_discs(pos_enu_m, rot: np.ndarray, vehicle: TruthVehicle, size_m: float,
                geometry: VehicleGeometry) -> list[PropDisc]:
-    """The four prop discs (motors 1-4) in the world, from the vehicle model's motor positions."""
-    m = model.config.motor
+    """The four prop discs (motors 1-4) in the world, at the true vehicle's motor positions."""
     p = np.asarray(pos_enu_m, dtype=float)
-    hubs = model.motor_positions_m(size_m)
+    hubs = vehicle.motor_positions_m(size_m)
     axis = rot[:, 2].copy()
-    return [PropDisc(p + rot @ np.array([h[0], h[1], m.prop_z_m]), axis, m.prop_radius_m,
+    z = vehicle.body.prop_z_m
+    return [PropDisc(p + rot @ np.array([h[0], h[1], z]), axis, vehicle.prop_radius_m,
                      geometry.prop_thickness_m / 2) for h in hubs]
 
 
@@ -451,7 +452,7 @@ class ObstructableServo:
     """The paper's first-order size servo (eq. 13, as the Plant's internal model), plus a lower
     bound where the ring stalls against a grasped object. Use as the Plant's ``size_source``."""
 
-    def __init__(self, model: VehicleModel, plant_config: PlantConfig, initial_size_m: float):
+    def __init__(self, model: TruthVehicle, plant_config: PlantConfig, initial_size_m: float):
         self.model, self.cfg = model, plant_config
         self.size_m = float(initial_size_m)
         self.min_size_m: float | None = None
@@ -500,11 +501,14 @@ def _tilt_rad(rot: np.ndarray) -> float:
 class World:
     """Solids and objects around one vehicle; see the module docstring."""
 
-    def __init__(self, config: WorldConfig, model: VehicleModel,
+    def __init__(self, config: WorldConfig, vehicle: TruthVehicle | None = None,
                  catalogue: dict[str, PayloadObject] | None = None, drop_margin_m: float = 0.005):
+        """``vehicle``: the true vehicle's geometry (default the sim's, sim/truth_vehicle.toml)."""
         self.config = config
-        self.model = model
-        self.rim_width_m = model.rim_width_m
+        self.model = vehicle if vehicle is not None else load_truth_vehicle()
+        if not isinstance(self.model, TruthVehicle):
+            raise TypeError(f"World needs the sim's TruthVehicle, not {type(self.model).__name__}")
+        self.rim_width_m = self.model.body.rim_width_m
         self.drop_margin_m = drop_margin_m
         cat = catalogue if catalogue is not None else default_catalogue()
         self.objects = [_make_object(o, cat) for o in config.objects]
@@ -570,12 +574,12 @@ class World:
         """A plant whose size follows :class:`ObstructableServo` (so captures stall it): the ideal
         one, or ``profile``'s (sim/profile.py: realistic physics, truth drawn by ``seed``)."""
         from sim.plant import PlantConfig
-        from sim.profile import PlantProfile, make_plant
+        from sim.profile import make_plant
 
         cfg = plant_config or PlantConfig()
         size0 = self.model.size_max_m if initial_size_m is None else initial_size_m
         self.servo = ObstructableServo(self.model, cfg, size0)
-        plant = make_plant(profile or PlantProfile(), self.model, seed, cfg, size_source=self.servo,
+        plant = make_plant(profile, seed, cfg, size_source=self.servo,
                            initial_size_m=size0, initial_pos_enu_m=initial_pos_enu_m)
         self.servo.plant = plant
         self._use_floor(plant)
@@ -596,9 +600,8 @@ class World:
         geo = self.config.vehicle
         rim = rim_boxes(s.pos_enu_m, rot, s.size_m, self.rim_width_m, geo)
         props = prop_discs(s.pos_enu_m, rot, self.model, s.size_m, geo)
-        m = self.model.config.motor
         radius = math.hypot(s.size_m / 2 * math.sqrt(2), max(
-            geo.thickness_m / 2 + abs(geo.z_centre_m), abs(m.prop_z_m) + geo.prop_thickness_m / 2))
+            geo.thickness_m / 2 + abs(geo.z_centre_m), abs(self.model.body.prop_z_m) + geo.prop_thickness_m / 2))
         for gap, panels in self._gaps:
             rec = self.gap_records[gap.name]
             # Exact clearance only where it could be a new minimum (or a collision).

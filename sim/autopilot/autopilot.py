@@ -25,12 +25,11 @@ import numpy as np
 
 from onboard.frames import yaw_from_quat
 from onboard.mavlink.px4 import FlightMode, LandedState
-from onboard.model import VehicleModel
-from onboard.model.allocation import motor_command_to_thrust
 from sim.autopilot.config import SimVehicleConfig
 from sim.autopilot.control import Cascade
 from sim.autopilot.estimate import Estimate
 from sim.autopilot.firmware import OBL_DISARM, OBL_LAND, ClimbRateController, FirmwareRules, level_quat
+from sim.truth_vehicle import TruthVehicle
 
 log = logging.getLogger(__name__)
 
@@ -68,25 +67,24 @@ class OffboardSetpoint:
     motor_cmd: np.ndarray | None = None      # (4,) in [0, 1]
     rate_flu_rad_s: np.ndarray | None = None
     quat_wxyz: np.ndarray | None = None
-    thrust_norm: float = 0.0                 # T / (4 * thrust_max_n), in [0, 1]
+    thrust_norm: float = 0.0                 # T / autopilot.thrust_norm_full_scale_n, in [0, 1]
     climb_rate_m_s: float | None = None      # ArduPilot: the thrust field read as a climb rate
 
 
 class Autopilot:
     """Not thread-safe: the sim loop owns it."""
 
-    def __init__(self, config: SimVehicleConfig, model: VehicleModel, home_enu_m, home_yaw_rad: float = 0.0):
+    def __init__(self, config: SimVehicleConfig, vehicle: TruthVehicle, home_enu_m, home_yaw_rad: float = 0.0):
+        """``vehicle``: the airframe as the autopilot's parameters describe it (the sim's own
+        description, sim/truth_vehicle.toml): geometry, allocation, thrust curve."""
         self.cfg = config
-        self.model = model
-        self.cascade = Cascade(model, config.autopilot.gains)
-        self.fw = FirmwareRules(config, model)
+        self.vehicle = vehicle
+        self.cascade = Cascade(vehicle, config.autopilot.gains)
+        self.fw = FirmwareRules(config, vehicle)
         self.params = self.fw.params
         self._climb = ClimbRateController()
         self._guided_timed_out = False
-        p = model.at(model.size_max_m)
-        self.thrust_max_n = p.thrust_max_n
-        self.k_t_n_per_rpm2 = p.k_t_n_per_rpm2
-        self.top_rpm = model.motor_top_speed_rpm()
+        self.thrust_norm_full_scale_n = config.autopilot.thrust_norm_full_scale_n
         self.home_enu_m = np.asarray(home_enu_m, dtype=float).copy()
         self.armed = False
         self.mode = FlightMode.POSCTL
@@ -350,12 +348,12 @@ class Autopilot:
             return self.cascade.attitude(level_quat(est.quat_wxyz), est.quat_wxyz, est.rate_flu_rad_s,
                                          thrust_n, size_m, dt_s)
         if sp.kind == SetpointKind.MOTORS:
-            return motor_command_to_thrust(sp.motor_cmd, self.k_t_n_per_rpm2, self.top_rpm)
+            return self.vehicle.command_to_thrust_n(sp.motor_cmd)
         if sp.climb_rate_m_s is not None:
             mass = self.cascade.params(size_m).mass_kg
             thrust_n = self._climb.thrust_n(sp.climb_rate_m_s, float(est.vel_enu_m_s[2]), est.quat_wxyz, mass, dt_s)
         else:
-            thrust_n = float(np.clip(sp.thrust_norm, 0.0, 1.0)) * 4 * self.thrust_max_n
+            thrust_n = float(np.clip(sp.thrust_norm, 0.0, 1.0)) * self.thrust_norm_full_scale_n
         if sp.kind == SetpointKind.RATES:
             return self.cascade.rates(sp.rate_flu_rad_s, est.rate_flu_rad_s, thrust_n, size_m, dt_s)
         return self.cascade.attitude(sp.quat_wxyz, est.quat_wxyz, est.rate_flu_rad_s, thrust_n, size_m, dt_s,

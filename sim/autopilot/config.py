@@ -178,6 +178,9 @@ class AutopilotCfg(_S):
     auto_disarm_land_s: NonNeg = 1.0     # disarm this long after landing (PX4 COM_DISARM_LAND)
     auto_disarm_preflight_s: NonNeg = 10.0  # armed but never took off (PX4 COM_DISARM_PRFLT)
     low_battery_land: bool = True        # land when the usable capacity is spent
+    # collective thrust at normalised thrust 1 (SET_ATTITUDE_TARGET): the companion's convention
+    # T / (4 x 6.5 N), the per-motor limit of the paper (docs/sim.md)
+    thrust_norm_full_scale_n: Pos = 26.0
     gains: ControlGains = msgspec.field(default_factory=ControlGains)
 
 

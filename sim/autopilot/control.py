@@ -1,20 +1,25 @@
 """The autopilot's own controllers: position → attitude → body rate → rotor thrusts.
 
 PX4-like cascade used for AUTO modes, POSCTL, the offboard-loss failsafe and to turn offboard
-body-rate setpoints into thrusts. Gains are per unit inertia/mass (the model supplies J and m
-at the current size), so one set serves both sizes. World ENU, body FLU, SI units.
+body-rate setpoints into thrusts. Gains are per unit inertia/mass (the airframe description
+supplies J and m at the current size), so one set serves both sizes. World ENU, body FLU, SI units.
+
+The airframe is the sim's own vehicle description (sim/truth_vehicle.toml, its nominal values as
+a PX4 holds them in CA_ROTOR*_PX/PY/KM, the vehicle's mass and inertia in its tuning), never the
+companion's model; allocation and desaturation are the sim's own (:func:`sim.truth_vehicle.allocate`).
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 from onboard.frames import quat_from_rotmat, quat_multiply, rotmat_from_quat
-from onboard.model import GRAVITY_M_S2, VehicleModel, VehicleParams
-from onboard.model.allocation import wrench_to_thrusts
 from sim.autopilot.config import ControlGains
+from sim.plant_types import GRAVITY_M_S2
+from sim.truth_vehicle import TruthVehicle, allocate
 
 _E_Z = np.array([0.0, 0.0, 1.0])
 # m·s. Vertical: room for a payload or a weak motor (it stands in for PX4's hover-thrust estimate).
@@ -39,21 +44,38 @@ def _clip(v: np.ndarray, limit: float) -> np.ndarray:
     return np.minimum(np.maximum(v, -limit), limit)
 
 
+@dataclass(frozen=True)
+class AirframeAt:
+    """What the autopilot knows of its airframe at one size (nominal, from the description)."""
+
+    mass_kg: float
+    inertia_kg_m2: np.ndarray
+    allocation: np.ndarray       # [T, τx, τy, τz] (FLU) = allocation @ thrusts
+    inverse: np.ndarray
+    thrust_min_n: float
+    thrust_max_n: float
+
+    @classmethod
+    def of(cls, vehicle: TruthVehicle, size_m: float) -> "AirframeAt":
+        mass, inertia, _ = vehicle.nominal_mass_properties(size_m)
+        h = vehicle.allocation_matrix(size_m)
+        return cls(mass, inertia, h, np.linalg.inv(h), 0.0, vehicle.motor_thrust_full_scale_n)
+
+
 class Cascade:
     """Position/attitude/rate cascade with integrators. Not thread-safe: the sim loop owns it."""
 
-    def __init__(self, model: VehicleModel, gains: ControlGains):
-        self.model = model
+    def __init__(self, vehicle: TruthVehicle, gains: ControlGains):
+        self.vehicle = vehicle
         self.g = gains
-        self._params = lru_cache(maxsize=256)(lambda size_mm: model.at(size_mm / 1000.0))
-        self._inverse = lru_cache(maxsize=256)(lambda size_mm: np.linalg.inv(self._params(size_mm).allocation))
+        self._params = lru_cache(maxsize=256)(lambda size_mm: AirframeAt.of(vehicle, size_mm / 1000.0))
         self.reset()
 
     def reset(self) -> None:
         self.rate_integral = np.zeros(3)
         self.pos_integral = np.zeros(3)
 
-    def params(self, size_m: float) -> VehicleParams:
+    def params(self, size_m: float) -> AirframeAt:
         return self._params(int(round(size_m * 1000.0)))
 
     # ------------------------------------------------------------------ loops
@@ -66,10 +88,10 @@ class Cascade:
         self.rate_integral = _clip(self.rate_integral + err * dt_s, 0.3)
         j = p.inertia_kg_m2
         torque = j @ (self.g.rate_kp_1_s * err + self.g.rate_ki_1_s2 * self.rate_integral) + _cross(rate_flu, j @ rate_flu)
-        exact = self._inverse(size_mm) @ np.array([thrust_n, torque[0], torque[1], torque[2]])
+        exact = p.inverse @ np.array([thrust_n, torque[0], torque[1], torque[2]])
         if p.thrust_min_n <= exact.min() and exact.max() <= p.thrust_max_n:
-            return exact   # fast path; wrench_to_thrusts handles saturation with axis priorities
-        return wrench_to_thrusts(p.allocation, thrust_n, torque, p.thrust_min_n, p.thrust_max_n).thrusts_n
+            return exact   # fast path; allocate() desaturates with axis priorities
+        return allocate(p.inverse, thrust_n, torque, p.thrust_min_n, p.thrust_max_n)
 
     def attitude(self, q_des: np.ndarray, q: np.ndarray, rate_flu: np.ndarray, thrust_n: float, size_m: float,
                  dt_s: float, rate_ff_flu: np.ndarray | None = None) -> np.ndarray:

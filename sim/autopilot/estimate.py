@@ -8,9 +8,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.frames import quat_multiply, world_to_body_vec
-from onboard.model import GRAVITY_M_S2
+from sim.plant_types import GRAVITY_M_S2
 from sim.autopilot.config import EstimateCfg
-from sim.plant import PlantState
+from sim.plant_types import PlantState
 
 
 @dataclass(frozen=True)

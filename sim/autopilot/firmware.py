@@ -25,11 +25,12 @@ import numpy as np
 from onboard.frames import quat_from_yaw, yaw_from_quat
 from onboard.mavlink.ardupilot import CopterMode, copter_mode_for, flight_mode_of
 from onboard.mavlink.px4 import FlightMode
-from onboard.model import GRAVITY_M_S2, VehicleModel
+from sim.plant_types import GRAVITY_M_S2
 from sim.autopilot.config import SimVehicleConfig
 from sim.autopilot.mixer import AirframeMixer
 from sim.autopilot.params import ParamStore
 from sim.autopilot.profiles import GUID_OPTIONS_THRUST_AS_THRUST, profile
+from sim.truth_vehicle import TruthVehicle
 
 # PX4 COM_OBL_RC_ACT values → what the sim does (it has no RC, no Return and no Altitude mode
 # of its own: Position, Altitude, Manual and Hold hold position; Return lands in place).
@@ -39,14 +40,14 @@ _OBL_ACTIONS = {0: OBL_HOLD, 1: OBL_HOLD, 2: OBL_HOLD, 3: OBL_LAND, 4: OBL_LAND,
 
 
 class FirmwareRules:
-    def __init__(self, config: SimVehicleConfig, model: VehicleModel):
+    def __init__(self, config: SimVehicleConfig, vehicle: TruthVehicle):
         self.profile = profile(config.autopilot.profile)
         boot = dict(config.params)
         if config.offboard.loss_timeout_s is not None:
             boot.setdefault(self.profile.loss_param, config.offboard.loss_timeout_s)
         self.params = ParamStore(self.profile, boot)
         self.mixer_name = config.autopilot.mixer if self.profile.actuator_control_target else None
-        self.mixer = AirframeMixer(model) if self.mixer_name == "airframe" else None
+        self.mixer = AirframeMixer(vehicle) if self.mixer_name == "airframe" else None
         self.copter_mode: CopterMode | None = None      # ArduPilot: the mode asked for last
         self.ignored_actuator_messages = 0
 

@@ -11,11 +11,11 @@ autopilot type and custom modes, AUTOPILOT_VERSION, the parameters (PARAM_* mess
 Offboard inputs:
 - SET_ACTUATOR_CONTROL_TARGET (group 0), px4-1.13 only (the others ignore it, counted as
   ``ignored_actuator_messages``): with ``--mixer passthrough`` controls[0:4] are normalised
-  motor commands in [0, 1], thrust t = k_t (c · Ω_top)²
-  (:func:`onboard.model.allocation.motor_command_to_thrust`), the "motors" mode; with the
+  motor commands in [0, 1], thrust t = t_full c² (the airframe's own thrust curve,
+  :meth:`sim.truth_vehicle.TruthVehicle.command_to_thrust_n`), the "motors" mode; with the
   airframe mixer they are roll, pitch, yaw in [-1, 1] and thrust in [0, 1] (:mod:`sim.autopilot.mixer`).
 - SET_ATTITUDE_TARGET: body rates in FRD (type_mask 128 = ignore attitude) or an attitude, with a
-  normalised collective thrust thrust_norm = T / (4 · thrust_max_n) (thrust_max_n = 6.5 N); on
+  normalised collective thrust thrust_norm = T / autopilot.thrust_norm_full_scale_n (26 N); on
   ArduPilot a climb rate unless GUID_OPTIONS bit 3, and body rates only all three or none.
 
 Bad input: setpoints with NaN/inf, controls or thrust outside [0, 1] or rates beyond 50 rad/s
@@ -42,14 +42,13 @@ from onboard.mavlink.wire import finite
 from onboard.mavlink.px4 import (
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED, FlightMode, KILL_MAGIC, param_or,
 )
-from onboard.model.allocation import thrust_to_motor_command
 from sim.autopilot.autopilot import Autopilot, OffboardSetpoint, Result, SetpointKind
 from sim.autopilot.config import STREAMABLE, SimVehicleConfig
 from sim.autopilot.endpoint import UdpEndpoint
 from sim.autopilot.estimate import Estimate
 from sim.autopilot.params import PARAM_MESSAGES
 from sim.battery import Battery
-from sim.plant import PlantState
+from sim.plant_types import PlantState
 
 log = logging.getLogger(__name__)
 
@@ -131,8 +130,7 @@ class MavlinkServer:
         self.links = {name: _Link(ep, rates.get(name, {})) for name, ep in endpoints.items()}
         self._enc = mavlink2.MAVLink(None, config.mavlink.system_id, config.mavlink.component_id)
         self._next_heartbeat_s = 0.0
-        self._k_t = autopilot.k_t_n_per_rpm2
-        self._top_rpm = autopilot.top_rpm
+        self._thrust_to_command = autopilot.vehicle.thrust_to_command   # the airframe's thrust curve
         self.commands_received = 0
         self.handler_errors = 0
         self.commands_unsupported = 0
@@ -403,7 +401,7 @@ class MavlinkServer:
 
     def motor_outputs(self, thrust_cmd_n: np.ndarray) -> np.ndarray:
         """Normalised motor outputs in [0, 1] of commanded thrusts (0 at once after a kill)."""
-        return thrust_to_motor_command(thrust_cmd_n, self._k_t, self._top_rpm)
+        return self._thrust_to_command(thrust_cmd_n)
 
     def build(self, name: str, snap: Snapshot) -> list:
         """Messages for one stream (or REQUEST_MESSAGE); [] when there is nothing to send."""

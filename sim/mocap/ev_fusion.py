@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.frames import quat_multiply, rotmat_from_quat
-from onboard.model import GRAVITY_M_S2
+from sim.plant_types import GRAVITY_M_S2
 from sim.autopilot.estimate import Estimate
-from sim.plant import PlantState
+from sim.plant_types import PlantState
 
 _E_Z = np.array([0.0, 0.0, 1.0])
 _HISTORY_S = 0.5

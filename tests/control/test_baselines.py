@@ -19,7 +19,6 @@ from onboard.control.baselines import (
     PositionGains,
     body_rate_lqr_gain,
 )
-from onboard.control.baselines.common import StageRow
 from onboard.control.trajectories import SIZE_L_M, SIZE_S_M, ConstantSize, Figure8, Hold, PeriodicMorph, ReferenceBuilder
 from onboard.errors import ConfigError
 from onboard.model import GRAVITY_M_S2, VehicleModel
@@ -187,13 +186,13 @@ def test_that_the_lqr_torque_estimate_matches_the_plant_motors(model):
     (the feed-forward), and that decays exactly like the 30 ms lag, exp(-dt/tau) per step."""
     lqr = BodyRateLqrController(model)
     w, p = hover_window(model)
-    plant = Plant(model, initial_size_m=SIZE_S_M, initial_pos_enu_m=(0.0, 0.0, 1.0))
+    plant = Plant(initial_size_m=SIZE_S_M, initial_pos_enu_m=(0.0, 0.0, 1.0))
     x0 = HOVER.copy()
     x0[6:10] = [np.cos(0.1), np.sin(0.1), 0.0, 0.0]
     x0[10:13] = [0.5, -0.3, 0.2]
     plant.reset_state(x0)
     plant.thrusts_n = w.thrusts_n[0].copy()
-    h = StageRow.from_params(plant.truth_params(), model.spin_ccw).allocation
+    h = model.at(SIZE_S_M).allocation   # the torque the plant's thrusts give (the plant's own geometry agrees)
     errors, moved = [], []
     for k in range(30):
         out = lqr.step(k * DT_S, plant.x.copy(), w, p)

@@ -167,7 +167,7 @@ def _fly_delayed(model, compensate: bool, delay_s: float = 0.04, duration_s: flo
     comp = DelayCompensator(model, actuation_delay_s=delay_s)
     ctrl = DelayCompensatedController(make_controller("lqr", model), comp, enabled=compensate)
     ref0, _ = builder.build(0.0)
-    plant = Plant(model, PlantConfig(), initial_size_m=model.size_max_m, initial_pos_enu_m=ref0.pos_enu_m[0])
+    plant = Plant(PlantConfig(), initial_size_m=model.size_max_m, initial_pos_enu_m=ref0.pos_enu_m[0])
     x0 = np.concatenate([ref0.pos_enu_m[0], ref0.vel_enu_m_s[0], ref0.quat_wxyz[0], np.zeros(3)])
     plant.reset_state(x0)
     plant.thrusts_n = ref0.thrusts_n[0].copy()

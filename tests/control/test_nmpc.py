@@ -44,7 +44,7 @@ def nmpc(compiled):
 
 
 def fly(nmpc, vehicle, size_m, start_pos, target_pos, duration_s, provider=None, on_step=None):
-    plant = Plant(vehicle, initial_size_m=size_m, initial_pos_enu_m=start_pos)
+    plant = Plant(initial_size_m=size_m, initial_pos_enu_m=start_pos)
     provider = provider or StageParamProvider(vehicle, mode="frozen")
     ref = hover_window(vehicle, target_pos, size_m)
     outputs = []

@@ -30,7 +30,7 @@ def controller(vehicle, cache_dir, observer: bool) -> NmpcController:
 
 def hover(ctrl, vehicle, plant_config, size_m, duration_s=5.0):
     """Hover at TARGET on the truth plant; returns (position errors per step, last output)."""
-    plant = Plant(vehicle, plant_config, initial_size_m=size_m, initial_pos_enu_m=TARGET)
+    plant = Plant(plant_config, initial_size_m=size_m, initial_pos_enu_m=TARGET)
     ref = hover_window(vehicle, TARGET, size_m)
     plant.thrusts_n = ref.thrusts_n[0].copy()
     provider = StageParamProvider(vehicle, mode="frozen")

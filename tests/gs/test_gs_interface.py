@@ -128,10 +128,9 @@ def test_that_the_mission_checks_hover_endurance_agrees_with_the_simulated_batte
     """The validator's endurance model (linear in size, power ~ mass^1.5) against the sim's own
     battery, drained in hover at that size and payload. Deterministic; the worst of the six cases
     is 0.49 % (0.35 m with the 0.2 kg box): the bound is 2x that."""
-    from onboard.model import VehicleModel
     from sim.battery import hover_endurance_s
 
-    simulated_s = hover_endurance_s(VehicleModel.default(), size_m, payload_kg=payload_kg)
+    simulated_s = hover_endurance_s(size_m, payload_kg=payload_kg)
     assert VehicleLimits().hover_endurance_s(size_m, payload_kg=payload_kg) == pytest.approx(simulated_s, rel=0.01)
 
 

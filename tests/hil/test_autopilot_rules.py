@@ -9,14 +9,14 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from onboard.errors import ConfigError
 from onboard.mavlink.px4 import FlightMode
-from onboard.model import VehicleModel
 from sim.autopilot.autopilot import Autopilot, OffboardSetpoint, SetpointKind
 from sim.autopilot.config import config_from_dict
 from sim.autopilot.estimate import Estimate
+from sim.truth_vehicle import load_truth_vehicle
 from sim.autopilot.mixer import AirframeMixer
 from sim.autopilot.server import MavlinkServer
 
-MODEL = VehicleModel.default()
+MODEL = load_truth_vehicle()   # the airframe the sim's autopilot knows
 HOVER = Estimate(0.0, np.array([0.0, 0.0, 1.0]), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3))
 
 
@@ -75,12 +75,12 @@ def test_that_ardupilot_reads_thrust_as_a_climb_rate_unless_guid_options_bit_3()
     # thrust 0.5 as a climb rate holds height: about the weight, far from half the full thrust
     _attitude_target(server, 0.5)
     thrusts = ap._offboard_thrusts(HOVER, 0.414, 0.002)
-    weight_n = MODEL.at(0.414).mass_kg * 9.81
+    weight_n = MODEL.nominal_mass_properties(0.414)[0] * 9.81
     assert sum(thrusts) == pytest.approx(weight_n, rel=0.05)
     ap.params.set("GUID_OPTIONS", 8)
     sp = _attitude_target(server, 0.5)
     assert sp.climb_rate_m_s is None and sp.thrust_norm == 0.5
-    assert sum(ap._offboard_thrusts(HOVER, 0.414, 0.002)) == pytest.approx(0.5 * 4 * ap.thrust_max_n, rel=0.01)
+    assert sum(ap._offboard_thrusts(HOVER, 0.414, 0.002)) == pytest.approx(0.5 * ap.thrust_norm_full_scale_n, rel=0.01)
 
 
 def test_that_ardupilot_levels_in_guided_after_guid_timeout_instead_of_leaving_the_mode():
@@ -98,7 +98,7 @@ def test_that_px4_1_13_mixes_per_motor_commands_as_roll_pitch_yaw_thrust():
     # four equal motor commands are full roll, pitch and yaw to the airframe mixer
     assert np.ptp(mixer.mix([0.6, 0.6, 0.6, 0.6])) > 0.9
     # positive roll (FRD: right side down) speeds up the rotors on the left (FLU y > 0)
-    left = MODEL.at(MODEL.size_max_m).motor_positions_m[:, 1] > 0
+    left = MODEL.motor_positions_m(MODEL.size_max_m)[:, 1] > 0
     out = mixer.mix([0.2, 0.0, 0.0, 0.5])
     assert np.all(out[left] > 0.5) and np.all(out[~left] < 0.5)
 

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from onboard.errors import ConfigError
-from onboard.model import VehicleModel
+from sim.truth_vehicle import load_truth_vehicle
 from sim.world import (
     GapConfig, ObjectConfig, VehicleGeometry, World, WorldConfig, clearance_m, footprint_clearance,
     footprint_extents_m, gap_panels, load_world, prop_discs, rim_boxes,
 )
 
-MODEL = VehicleModel.default()
+MODEL = load_truth_vehicle()   # the sim's own vehicle (the world's solid)
 GEO = VehicleGeometry()
 
 
@@ -24,7 +24,7 @@ def yaw_rot(deg: float) -> np.ndarray:
 
 
 def ring_clearance(gap: GapConfig, pos, size, yaw_deg=0.0) -> float:
-    return clearance_m(rim_boxes(pos, yaw_rot(yaw_deg), size, MODEL.rim_width_m, GEO), gap_panels(gap))
+    return clearance_m(rim_boxes(pos, yaw_rot(yaw_deg), size, MODEL.body.rim_width_m, GEO), gap_panels(gap))
 
 
 SLOT = GapConfig(name="slot", centre_enu_m=(0.0, 0.0, 1.0), normal_enu=(1.0, 0.0, 0.0), width_m=0.40, height_m=0.60)
@@ -63,7 +63,7 @@ def test_that_footprints_follow_the_shape_and_the_relative_yaw():
 def _hovering_world(obj_z=1.0, ring_z=1.0, obj_xy=(0.0, 0.0)):
     cfg = WorldConfig(schema_version=1, name="t", objects=[
         ObjectConfig(name="box", object_id="express_box", pos_enu_m=(obj_xy[0], obj_xy[1], obj_z))])
-    world = World(cfg, MODEL)
+    world = World(cfg)
     plant = world.make_plant()
     x = np.zeros(13)
     x[2], x[6] = ring_z, 1.0
@@ -135,11 +135,11 @@ def test_that_a_world_file_with_an_error_names_the_field(tmp_path):
 def test_that_a_prop_below_the_rim_touching_a_plate_is_a_collision_the_rim_alone_would_miss():
     # Above the flat frame's solid part: the rim's bottom (z - 0.04) clears the plate's top
     # (1.22 m) by 5 mm, the prop discs hang 12 mm lower and cut into it.
-    world = World(WorldConfig(schema_version=1, name="t", gaps=[FRAME]), MODEL)
+    world = World(WorldConfig(schema_version=1, name="t", gaps=[FRAME]))
     rot, pos = np.eye(3), (0.30, 0.0, 1.265)
-    assert clearance_m(rim_boxes(pos, rot, 0.414, MODEL.rim_width_m, GEO), gap_panels(FRAME)) == pytest.approx(
+    assert clearance_m(rim_boxes(pos, rot, 0.414, MODEL.body.rim_width_m, GEO), gap_panels(FRAME)) == pytest.approx(
         0.005, abs=5e-4)
-    c, part = footprint_clearance(rim_boxes(pos, rot, 0.414, MODEL.rim_width_m, GEO),
+    c, part = footprint_clearance(rim_boxes(pos, rot, 0.414, MODEL.body.rim_width_m, GEO),
                                   prop_discs(pos, rot, MODEL, 0.414, GEO), rot, gap_panels(FRAME))
     assert c == 0.0 and part.startswith("prop")
     plant = world.make_plant()
@@ -151,7 +151,7 @@ def test_that_a_prop_below_the_rim_touching_a_plate_is_a_collision_the_rim_alone
 
 def test_that_the_props_keep_the_paper_slot_clearance_of_50_mm_per_side_at_0_30_m():
     rot = np.eye(3)
-    c, _ = footprint_clearance(rim_boxes((0, 0, 1.0), rot, 0.30, MODEL.rim_width_m, GEO),
+    c, _ = footprint_clearance(rim_boxes((0, 0, 1.0), rot, 0.30, MODEL.body.rim_width_m, GEO),
                                prop_discs((0, 0, 1.0), rot, MODEL, 0.30, GEO), rot, gap_panels(SLOT))
     assert c == pytest.approx(0.05, abs=1e-3)
 
@@ -171,7 +171,7 @@ def _step_at(world, plant, x, seconds, vz=None):
 
 
 def _touchdown(vz: float, tilt_deg: float = 0.0) -> list:
-    world = World(WorldConfig(schema_version=1, name="t"), MODEL)
+    world = World(WorldConfig(schema_version=1, name="t"))
     plant = world.make_plant()
     a = math.radians(tilt_deg) / 2
     x = np.zeros(13)
@@ -193,7 +193,7 @@ def test_that_a_floor_contact_is_a_crash_when_fast_or_tilted_and_not_when_gentle
 
 
 def test_that_a_steeply_tilted_vehicle_meets_the_floor_with_a_prop_or_the_frame_not_its_feet():
-    world = World(WorldConfig(schema_version=1, name="t"), MODEL)
+    world = World(WorldConfig(schema_version=1, name="t"))
     assert world.lowest_part((0, 0, 1.0), np.eye(3), 0.414)[1] == "feet"
     a = math.radians(60)
     rot = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
@@ -201,12 +201,12 @@ def test_that_a_steeply_tilted_vehicle_meets_the_floor_with_a_prop_or_the_frame_
 
 
 def test_that_a_start_inside_a_wall_is_refused_and_the_worlds_own_start_is_free():
-    world = World(load_world("gap_horizontal"), MODEL)
+    world = World(load_world("gap_horizontal"))
     with pytest.raises(ConfigError, match="inside the wall of gap 'slot'"):
         world.check_start((0.0, 0.0, 0.0), 0.0, 0.414)
     for name in ("gap_horizontal", "hole_vertical", "grasp_transport"):
-        w = World(load_world(name), MODEL)
+        w = World(load_world(name))
         pos, yaw = w.start_pose()
         assert w.config.start is not None
         w.check_start(pos, yaw, 0.414)
-    assert tuple(World(load_world("gap_horizontal"), MODEL).start_pose()[0]) == (-2.0, 0.0, 0.06)
+    assert tuple(World(load_world("gap_horizontal")).start_pose()[0]) == (-2.0, 0.0, 0.06)

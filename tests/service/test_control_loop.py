@@ -46,7 +46,7 @@ class FakeAutopilot:
         self.model = model
         self.clock = clock
         self.period = state_period_s
-        self.plant = Plant(model, PlantConfig(dt_s=0.005), initial_size_m=model.size_max_m, initial_pos_enu_m=(0.0, 0.0, 0.0))
+        self.plant = Plant(PlantConfig(dt_s=0.005), initial_size_m=model.size_max_m, initial_pos_enu_m=(0.0, 0.0, 0.0))
         self.t_plant = clock.t
         self.next_state_t = clock.t + state_period_s
         self.state: StateEstimate | None = None
