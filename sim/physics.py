@@ -297,6 +297,8 @@ class RealisticPlant(GroundContact):
             "kd_f": a.rotor_drag_k_d_kg_rad, "kz_f": a.induced_inflow_k_z_kg_rad,
             "cd_f": tuple(a.frame_drag_c_d_n_s2_m2),
             "J": inertia.tolist(), "Jinv": inv.tolist(), "dJ": (dj * size_rate_m_s).tolist(),
+            "rotor_aero_off": not (a.ground_effect or a.translational_lift_k_h_kg_m or a.rotor_drag_k_d_kg_rad
+                                   or a.induced_inflow_k_z_kg_rad or a.flapping_k_flap_kg_m_rad),
         }
         self._size_cache = (key, out)
         return out
@@ -308,6 +310,13 @@ class RealisticPlant(GroundContact):
         c["t0"], c["om"] = t0, omega_rotor
         c["f_ext"] = tuple(self.f_ext_enu_n.tolist())
         c["rotors"] = list(zip(c["arms_f"], c["axes_f"], t0.tolist(), omega_rotor.tolist(), c["yaw_f"]))
+        c["held"] = None
+        if c["rotor_aero_off"]:   # the rotors' wrench does not depend on the state: sum it once per step
+            f_each = t0[:, None] * c["axes"]
+            ax_, ay_, az_ = c["arms_cols"]
+            fx, fy, fz = f_each[:, 0], f_each[:, 1], f_each[:, 2]
+            torque = np.array([ay_ @ fz - az_ @ fy, az_ @ fx - ax_ @ fz, ax_ @ fy - ay_ @ fx]) + (c["yaw"] * t0) @ c["axes"]
+            c["held"] = (*f_each.sum(axis=0).tolist(), *torque.tolist())
         return c
 
     @staticmethod
@@ -362,7 +371,10 @@ class RealisticPlant(GroundContact):
         ge, rad, zoff, kh = c["ge"], c["radius"], c["z_off"], c["kh"]
         fx = fy = fz = tx = ty = tz = 0.0
         flx = fly = 0.0
-        for (ax, ay, az), (nx, ny, nz), t, om, yaw in c["rotors"]:
+        held = c["held"]
+        if held is not None:   # no rotor aerodynamics: the wrench of the step (same sums as below)
+            fx, fy, fz, tx, ty, tz = held
+        for (ax, ay, az), (nx, ny, nz), t, om, yaw in (c["rotors"] if held is None else ()):
             lx = bx + wy * az - wz * ay
             ly = by + wz * ax - wx * az
             lz = bz + wx * ay - wy * ax
