@@ -31,4 +31,7 @@ class Plant(RealisticPlant):
 
     def __init__(self, config: PlantConfig | None = None, size_source: Callable[[], float] | None = None,
                  initial_size_m: float | None = None, initial_pos_enu_m=(0.0, 0.0, 0.0)):
+        if config is not None and not isinstance(config, PlantConfig):
+            raise TypeError(f"Plant(config, ...) takes a PlantConfig, not {type(config).__name__}: the ideal plant "
+                            "flies the sim's own vehicle (sim/truth_vehicle.toml), not the controller's model")
         super().__init__(load_profile("ideal"), None, config, size_source, initial_size_m, initial_pos_enu_m)

@@ -180,4 +180,7 @@ def make_plant(profile: PlantProfile | None = None, seed: int | None = 0, config
     from sim.physics import RealisticPlant
 
     profile = profile if profile is not None else load_profile("ideal")
+    if not isinstance(profile, PlantProfile):
+        raise TypeError(f"make_plant(profile, seed, ...) takes a PlantProfile, not {type(profile).__name__}: "
+                        "the plant flies the sim's own vehicle, not the controller's model")
     return RealisticPlant(profile, seed, config, size_source, initial_size_m, initial_pos_enu_m, voltage_source)
