@@ -210,8 +210,11 @@ class HilRig(StartedInContext):
             "control": {"controller": c.controller},
             "log": {"dir": str(self.log_dir)},
         }
-        if status.get("mocap"):   # the service reads the sim's Qualisys RT server and forwards ODOMETRY
+        if status.get("mocap"):   # the service reads the sim's mocap server (QTM RT or NatNet) and forwards ODOMETRY
+            natnet = status["mocap"].get("protocol") == "natnet"
             service_cfg["mocap"] = {"enabled": True, "host": "127.0.0.1", "port": status["mocap"]["port"],
+                                    "system": "natnet" if natnet else "qualisys",
+                                    **({"local_host": "127.0.0.1"} if natnet else {}),
                                     "body": status["mocap"]["body"], "rate_hz": status["mocap"]["rate_hz"],
                                     # the system's latency, as an operator takes it from QTM's specification
                                     "capture_latency_s": status["mocap"]["latency_s"]}

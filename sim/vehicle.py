@@ -132,10 +132,12 @@ class SimVehicle(StartedInContext):
             self.ev = EvFusion(c.estimate.ev, c.sim.seed)
             self._ev_every = max(1, int(round(c.sim.physics_rate_hz / c.estimate.ev.imu_rate_hz)))
         if c.mocap.enabled:
+            from sim.mocap.natnet_server import NatNetServer
             from sim.mocap.qtm_server import QtmRtServer
 
             try:
-                self.mocap = QtmRtServer(c.mocap, c.sim.seed, clock=self.autopilot_clock_s)
+                server = NatNetServer if c.mocap.protocol == "natnet" else QtmRtServer
+                self.mocap = server(c.mocap, c.sim.seed, clock=self.autopilot_clock_s)
             except OSError as exc:
                 raise ConfigError(f"mocap.port: cannot bind {c.mocap.bind_host}:{c.mocap.port}: {exc.strerror}") from None
         self.metrics = EstimateMetrics()
@@ -237,7 +239,8 @@ class SimVehicle(StartedInContext):
         if self.board is not None:
             parts.append(f"servo board {self.board.kind} on pty {self.board.pty_path}")
         if self.mocap is not None:
-            parts.append(f"mocap QTM RT tcp {self.cfg.mocap.bind_host}:{self.mocap.port} ({self.cfg.mocap.rate_hz:g} Hz)")
+            kind = f"NatNet {self.cfg.mocap.natnet_version} udp" if self.cfg.mocap.protocol == "natnet" else "QTM RT tcp"
+            parts.append(f"mocap {kind} {self.cfg.mocap.bind_host}:{self.mocap.port} ({self.cfg.mocap.rate_hz:g} Hz)")
         parts.append(f"estimate {self.cfg.estimate.source}")
         return "; ".join(parts)
 
@@ -475,7 +478,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--estimate", choices=["ev", "truth"],
                    help="the autopilot's estimate: ev = its IMU fused with the vision odometry it receives "
                         "(default, as a real PX4/ArduPilot); truth = truth plus noise, for a sim used alone")
-    p.add_argument("--mocap-port", type=int, help="TCP port of the simulated Qualisys RT server (0 = ephemeral)")
+    p.add_argument("--mocap-port", type=int, help="port of the simulated mocap server: QTM RT TCP, or NatNet UDP command port (0 = ephemeral)")
     add_profile_argument(p, default=None)
 
 
@@ -525,7 +528,7 @@ def config_with_overrides(args) -> SimVehicleConfig:
         cfg = msgspec.structs.replace(cfg, estimate=msgspec.structs.replace(cfg.estimate, source=args.estimate))
     if getattr(args, "mocap_port", None) is not None:
         if not 0 <= args.mocap_port <= 65535:
-            raise ConfigError(f"--mocap-port {args.mocap_port}: not a TCP port")
+            raise ConfigError(f"--mocap-port {args.mocap_port}: not a port")
         cfg = msgspec.structs.replace(cfg, mocap=msgspec.structs.replace(cfg.mocap, port=args.mocap_port))
     return cfg
 

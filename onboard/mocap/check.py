@@ -32,7 +32,7 @@ def check_mocap(target) -> tuple:
         stats = src.stats()
     finally:
         src.close()
-    where = f"{cfg.system} {cfg.host}:{cfg.port}"
+    where = f"{cfg.system} {cfg.host}:{cfg.server_port}"
     if src.state is MocapState.ERROR or stats.get("error") and not samples:
         return Verdict.FAIL, f"{where}: {stats.get('error') or 'error'}"
     if not samples:

@@ -4,10 +4,10 @@ Example (config/onboard.example.toml)::
 
     [mocap]
     enabled = true
-    system = "qualisys"          # the only one with a pure-Python client wired in today
-    host = "192.168.1.10"        # the QTM computer
-    port = 22223                 # QTM's little-endian RT port
-    body = "ringrotor"           # rigid-body name as defined in QTM
+    system = "qualisys"          # "qualisys" (qtm-rt) | "natnet" (OptiTrack Motive, the natnet client)
+    host = "192.168.1.10"        # the QTM / Motive computer
+    port = 22223                 # QTM's little-endian RT port; NatNet: Motive's command port 1510
+    body = "ringrotor"           # rigid-body name as defined in QTM / Motive
     rate_hz = 100.0              # streamed rate (QTM's capture rate or a divisor of it)
     lab_to_enu_wxyz = [1, 0, 0, 0]    # rotation taking lab-frame vectors into ENU
     lab_origin_enu_m = [0, 0, 0]      # the lab origin expressed in ENU
@@ -27,10 +27,15 @@ Vec3 = Annotated[list[float], msgspec.Meta(min_length=3, max_length=3)]
 
 class MocapSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     enabled: bool = False
-    system: Literal["qualisys"] = "qualisys"
+    system: Literal["qualisys", "natnet"] = "qualisys"
     host: str = "127.0.0.1"
-    port: Annotated[int, msgspec.Meta(ge=1, le=65535)] = 22223
+    port: Annotated[int, msgspec.Meta(ge=0, le=65535)] = 0   # 0: the system's own (QTM 22223, NatNet command 1510)
     body: str = "ringrotor"
+    # NatNet (system = "natnet"): unicast (Motive's Transmission Type "Unicast") or multicast
+    natnet_multicast: bool = False
+    natnet_multicast_group: str = "239.255.42.99"   # Motive's default multicast interface
+    natnet_data_port: Annotated[int, msgspec.Meta(ge=1, le=65535)] = 1511   # multicast only
+    local_host: str = "0.0.0.0"                 # NatNet: this computer's address on the mocap network
     protocol_version: str = "1.25"              # QTM RT protocol version asked for
     component: Literal["6d", "6deuler"] = "6d"  # rotation matrix, or QTM's Euler angles
     rate_hz: Annotated[float, msgspec.Meta(ge=1, le=1000)] = 100.0
@@ -58,6 +63,11 @@ class MocapSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # fusion on the onboard computer of the mocap pose with the autopilot's IMU (HIGHRES_IMU).
     state_source: Literal["autopilot", "onboard"] = "autopilot"
     gate_state: bool = True                    # "autopilot": its estimate counts as stale while mocap is lost
+
+    @property
+    def server_port(self) -> int:
+        """The port to connect to: ``port``, or the system's own when it is 0."""
+        return self.port or {"qualisys": 22223, "natnet": 1510}[self.system]
 
     def __post_init__(self):
         for name in ("lab_to_enu_wxyz", "flu_to_body_wxyz"):

@@ -80,7 +80,7 @@ class QualisysSource:
         ready.wait(2.0)
 
     def stats(self) -> dict:
-        return {"system": "qualisys", "state": self.state.value, "host": f"{self.cfg.host}:{self.cfg.port}",
+        return {"system": "qualisys", "state": self.state.value, "host": f"{self.cfg.host}:{self.cfg.server_port}",
                 "body": self.cfg.body, "body_index": self._body_index, "connects": self.connects,
                 "disconnects": self.disconnects, "frames_rx": self.frames, "error": self.error,
                 "server": self.qtm_version}
@@ -124,11 +124,11 @@ class QualisysSource:
         cfg = self.cfg
         lost = asyncio.Event()
         conn = await asyncio.wait_for(
-            qtm_rt.connect(cfg.host, port=cfg.port, version=cfg.protocol_version, timeout=cfg.connect_timeout_s,
+            qtm_rt.connect(cfg.host, port=cfg.server_port, version=cfg.protocol_version, timeout=cfg.connect_timeout_s,
                            on_disconnect=lambda _exc: lost.set()),
             cfg.connect_timeout_s + 1.0)
         if conn is None:
-            self.error = f"cannot connect to QTM at {cfg.host}:{cfg.port}"
+            self.error = f"cannot connect to QTM at {cfg.host}:{cfg.server_port}"
             return
         self.connects += 1
         try:

@@ -46,4 +46,8 @@ def open_source(cfg) -> MocapSource:
         from onboard.mocap.qualisys import QualisysSource
 
         return QualisysSource(cfg)
+    if cfg.system == "natnet":
+        from onboard.mocap.natnet import NatNetSource
+
+        return NatNetSource(cfg)
     raise ValueError(f"mocap.system {cfg.system!r} is not supported")

@@ -1,14 +1,15 @@
 """``[mocap]`` of the sim vehicle config: the simulated motion-capture system.
 
-The pose is served over the Qualisys Track Manager real-time protocol (TCP, little endian) as
-QTM 2.x serves it to ``qtm-rt``. Rate, latency and noise default to a typical Qualisys room
+The pose is served over the Qualisys Track Manager real-time protocol (``protocol = "qtm"``: TCP,
+little endian, as QTM 2.x serves it to ``qtm-rt``) or OptiTrack's NatNet (``protocol = "natnet"``:
+UDP unicast, as Motive serves it to NatNet clients such as ``natnet``). Rate, latency and noise default to a typical Qualisys room
 (Arqus/Miqus cameras at 100-300 Hz, 6-7 ms end to end, sub-millimetre noise); a realism profile
 can set them.
 """
 from __future__ import annotations
 
 import math
-from typing import Annotated
+from typing import Annotated, Literal
 
 import msgspec
 
@@ -20,8 +21,12 @@ Quat = Annotated[list[float], msgspec.Meta(min_length=4, max_length=4)]
 
 class MocapServerCfg(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     enabled: bool = True
+    protocol: Literal["qtm", "natnet"] = "qtm"   # Qualisys QTM RT (sim/mocap/qtm_server.py) | NatNet (natnet_server.py)
     bind_host: str = "127.0.0.1"
-    port: Annotated[int, msgspec.Meta(ge=0, le=65535)] = 0   # 0: ephemeral (status file); QTM's own is 22223
+    # 0: ephemeral (status file). QTM RT: the TCP port (QTM's own is 22223); NatNet: the UDP
+    # command port (Motive's is 1510; unicast frames go to the client's command socket)
+    port: Annotated[int, msgspec.Meta(ge=0, le=65535)] = 0
+    natnet_version: Literal["3.0", "3.1", "4.0", "4.1"] = "4.1"   # NatNet bitstream (Motive 2.x: 3.x, 3.0: 4.0, 3.1+: 4.1)
     body_name: str = "ringrotor"
     rate_hz: Annotated[float, msgspec.Meta(ge=1, le=1000)] = 100.0   # capture rate
     latency_s: Annotated[float, msgspec.Meta(ge=0, le=0.5)] = 0.006  # capture → frame on the wire

@@ -438,7 +438,7 @@ class QtmRtServer:
         del c.tx[:n]
 
     def status(self) -> dict:
-        return {"port": self.port, "clients": self.clients, "rate_hz": self.cfg.rate_hz,
+        return {"protocol": "qtm", "port": self.port, "clients": self.clients, "rate_hz": self.cfg.rate_hz,
                 "latency_s": self.cfg.latency_s, "body": self.cfg.body_name, **vars(self.stats)}
 
     def close(self) -> None:

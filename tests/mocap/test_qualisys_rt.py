@@ -1,7 +1,6 @@
 """qtm-rt (the real Qualisys client) against the simulator's QTM RT server, over real TCP."""
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
@@ -13,43 +12,10 @@ from onboard.mocap.monitor import MocapHealth, MocapMonitor, Verdict
 from onboard.mocap.qualisys import QualisysSource
 from onboard.mocap.source import MocapState
 from sim.mocap.config import MocapServerCfg
-from sim.mocap.qtm_server import QtmRtServer
+from tests.mocap.servers import ServerThread, truth as _truth
 
 LAB_TO_ENU = quat_from_qtm_euler_deg(0, 0, 90).tolist()   # the lab's x axis points north
 LAB_ORIGIN = [1.0, -2.0, 0.0]
-
-
-class ServerThread:
-    """Steps the server at 500 Hz with ``pose(t) -> (pos, quat, tracked, frozen)``."""
-
-    def __init__(self, cfg: MocapServerCfg, pose):
-        self.server = QtmRtServer(cfg)
-        self.pose = pose
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self):
-        t0 = time.monotonic()
-        while not self._stop.is_set():
-            t = time.monotonic() - t0
-            pos, quat, tracked, frozen = self.pose(t)
-            self.server.step(t, pos, quat, tracked, frozen)
-            time.sleep(0.002)
-
-    def __enter__(self):
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self._stop.set()
-        self._thread.join(2.0)
-        self.server.close()
-
-
-def _truth(t):
-    pos = np.array([0.5 * np.sin(t), 0.3 * t, 1.0])
-    quat = quat_from_qtm_euler_deg(5.0, -3.0, 20.0 + 10.0 * t)
-    return pos, quat
 
 
 def _collect(port: int, component: str, seconds: float, body: str = "ringrotor", **extra):
