@@ -40,9 +40,11 @@ from __future__ import annotations
 import math
 from collections import deque
 
+import casadi as ca
 import numpy as np
 
 from onboard.control.base import ControllerStatus, ControlOutput, ReferenceWindow
+from onboard.control.kernels import Kernel, kernel
 from onboard.model import VehicleModel, layout
 from onboard.model.dynamics import rk4_variable_step_function
 
@@ -96,7 +98,7 @@ class DelayCompensator:
         self._cmds: deque[tuple[float, np.ndarray]] = deque(maxlen=self._history_len)  # (t_sent_s, thrusts_n)
         self._t_start_last: float | None = None
         self._anchor_t: float | None = None        # the motor-lag state u_eff is known at this time
-        self._anchor_u: np.ndarray | None = None
+        self._anchor_u: list[float] | None = None   # plain floats: 4 values, numpy calls cost more
         self.last_horizon_s = 0.0
         self.predictions = 0
 
@@ -142,13 +144,13 @@ class DelayCompensator:
         horizon = min(t_target_s - t_state_s, self.max_horizon_s)
         x = np.array(state, dtype=float)
         self.last_horizon_s = 0.0
-        if horizon <= 0 or not self._cmds or not np.all(np.isfinite(x)):
+        if horizon <= 0 or not self._cmds or not np.isfinite(x).all():
             return x
         t_end = t_state_s + horizon
         d = self.actuation_delay_s
         cmds = self._cmds
         self._advance_anchor(t_state_s)       # the thrusts at the state's time, incrementally
-        u_eff = self._anchor_u.copy()
+        u_eff = list(self._anchor_u)
         i = 0
         n = len(cmds)
         np.copyto(self._p, params_row)
@@ -160,17 +162,17 @@ class DelayCompensator:
                 i += 1
                 continue
             h = min(_MAX_SUBSTEP_S, t_end - t, t_next_cmd - t)
-            u_cmd = cmds[i][1]
+            u_cmd = cmds[i][1].tolist()
             # Mean thrust of the first-order lag over the substep (exact for the held command).
             tau = self.motor_time_constant_s
             if tau > 0:
                 a = math.exp(-h / tau)
                 mean_frac = 1.0 - tau / h * (1.0 - a) if h > 0 else 0.0
-                np.copyto(self._u, u_eff + mean_frac * (u_cmd - u_eff))
-                u_eff += (1.0 - a) * (u_cmd - u_eff)
+                self._u[:] = [e + mean_frac * (c - e) for e, c in zip(u_eff, u_cmd)]
+                u_eff = [e + (1.0 - a) * (c - e) for e, c in zip(u_eff, u_cmd)]
             else:
-                np.copyto(self._u, u_cmd)
-                np.copyto(u_eff, u_cmd)
+                self._u[:] = u_cmd
+                u_eff = u_cmd
             self._h[0] = h
             self._eval()
             np.copyto(self._x, self._out)
@@ -187,28 +189,79 @@ class DelayCompensator:
         cmds, d = self._cmds, self.actuation_delay_s
         if self._anchor_t is None:
             self._anchor_t = cmds[0][0] + d           # the motors start where the first command asks
-            self._anchor_u = cmds[0][1].copy()
+            self._anchor_u = cmds[0][1].tolist()
         if t_s <= self._anchor_t:
             return
         while len(cmds) > 1 and cmds[1][0] + d <= t_s:
-            self._lag(self._anchor_u, cmds[0][1], cmds[1][0] + d - self._anchor_t)
+            self._anchor_u = self._lag(self._anchor_u, cmds[0][1], cmds[1][0] + d - self._anchor_t)
             self._anchor_t = max(self._anchor_t, cmds[1][0] + d)
             cmds.popleft()
-        self._lag(self._anchor_u, cmds[0][1], t_s - self._anchor_t)
+        self._anchor_u = self._lag(self._anchor_u, cmds[0][1], t_s - self._anchor_t)
         self._anchor_t = t_s
 
-    def _lag(self, u_eff: np.ndarray, u_cmd: np.ndarray, dt_s: float) -> None:
+    def _lag(self, u_eff: list[float], u_cmd: np.ndarray, dt_s: float) -> list[float]:
+        """u_eff after ``dt_s`` of the first-order lag towards ``u_cmd``."""
         if dt_s <= 0:
-            return
+            return u_eff
         tau = self.motor_time_constant_s
         a = math.exp(-dt_s / tau) if tau > 0 else 0.0
-        u_eff += (1.0 - a) * (u_cmd - u_eff)
+        return [e + (1.0 - a) * (c - e) for e, c in zip(u_eff, u_cmd.tolist())]
 
 
 def shift_reference(ref: ReferenceWindow, delta_s: float) -> ReferenceWindow:
     """The reference window ``delta_s`` later, ``delta_s`` clipped to [0, ref.dt_s]: position,
     velocity and acceleration by cubic Hermite interpolation between rows (each with its
-    derivative), the rest linearly (quaternions renormalised); the last row held."""
+    derivative), the rest linearly (yaw along the shorter arc between rows, quaternions
+    renormalised); the last row held. A CasADi kernel (onboard/control/kernels.py); the reference form is :func:`shift_reference_numpy`."""
+    h = ref.dt_s
+    a = min(max(delta_s / h, 0.0), 1.0) if h > 0 else 0.0
+    if a == 0.0:
+        return ref
+    m = ref.pos_enu_m.shape[0]
+    if m < 2:
+        return shift_reference_numpy(ref, delta_s)
+    h00, h10, h01, h11 = 2 * a**3 - 3 * a**2 + 1, a**3 - 2 * a**2 + a, -2 * a**3 + 3 * a**2, a**3 - a**2
+    pos, vel, acc, jerk, yaw, quat, rate, thrusts, size = _shift_kernel(m)(
+        ref.pos_enu_m, ref.vel_enu_m_s, ref.acc_enu_m_s2, ref.jerk_enu_m_s3, ref.yaw_rad, ref.quat_wxyz,
+        ref.rate_flu_rad_s, ref.thrusts_n, ref.size_m, a, h00, h10 * h, h01, h11 * h)
+    return ReferenceWindow(dt_s=h, pos_enu_m=pos.copy(), vel_enu_m_s=vel.copy(), acc_enu_m_s2=acc.copy(),
+                           jerk_enu_m_s3=jerk.copy(), yaw_rad=yaw.copy(), quat_wxyz=quat.copy(),
+                           rate_flu_rad_s=rate.copy(), thrusts_n=thrusts.copy(), size_m=size.copy())
+
+
+def _shift_kernel(m: int) -> Kernel:
+    """shift_reference_numpy's arithmetic over m rows; inputs are (c, m) matrices (rows as columns)."""
+    def build():
+        widths = (3, 3, 3, 3, 1, 4, 3, 4, 1)
+        x = [ca.SX.sym(name, c, m) for name, c in zip(("pos", "vel", "acc", "jerk", "yaw", "quat", "rate",
+                                                          "thrusts", "size"), widths)]
+        a, h00, h10h, h01, h11h = (ca.SX.sym(name) for name in ("a", "h00", "h10h", "h01", "h11h"))
+
+        def lin(arr):
+            return ca.horzcat(arr[:, :-1] + a * (arr[:, 1:] - arr[:, :-1]), arr[:, -1])
+
+        def hermite(arr, deriv):
+            inner = h00 * arr[:, :-1] + h10h * deriv[:, :-1] + h01 * arr[:, 1:] + h11h * deriv[:, 1:]
+            return ca.horzcat(inner, arr[:, -1])
+
+        pos, vel, acc, jerk, yaw, quat, rate, thrusts, size = x
+        q = lin(quat)
+        norm = ca.sqrt(q[0, :] * q[0, :] + q[1, :] * q[1, :] + q[2, :] * q[2, :] + q[3, :] * q[3, :])
+        q = q / ca.repmat(norm, 4, 1)
+        # the step between rows wrapped to [−π, π) as numpy's % does: fmod, then + 2π if negative
+        rem = ca.fmod(yaw[:, 1:] - yaw[:, :-1] + math.pi, 2 * math.pi)
+        step = ca.if_else(rem < 0, rem + 2 * math.pi, rem) - math.pi
+        yaw_out = ca.horzcat(yaw[:, :-1] + a * step, yaw[:, -1])
+        outs = [hermite(pos, vel), hermite(vel, acc), hermite(acc, jerk), lin(jerk), yaw_out, q, lin(rate),
+                lin(thrusts), lin(size)]
+        fn = ca.Function("shift_reference", x + [a, h00, h10h, h01, h11h], outs)
+        shapes = [(m, c) if c > 1 else (m,) for c in widths]
+        return fn, shapes + [()] * 5, shapes
+    return kernel(("shift_reference", m), build)
+
+
+def shift_reference_numpy(ref: ReferenceWindow, delta_s: float) -> ReferenceWindow:
+    """Reference form of :func:`shift_reference` (numpy)."""
     h = ref.dt_s
     a = min(max(delta_s / h, 0.0), 1.0) if h > 0 else 0.0
     if a == 0.0:

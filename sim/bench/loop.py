@@ -8,6 +8,11 @@ servo board, no Zenoh: what is measured is the loop itself — state receive →
 step time, deadline misses (command > 5 ms after its state, or none within 15 ms), predicted
 steps — free of the sim's own lateness. ``--pin CPU`` runs it on one core (as the service
 runs on the Jetson), ``--fifo PRIORITY`` with SCHED_FIFO where permitted (both reported).
+
+The step is also broken down into its parts (``parts_ms``: the mission reference with the
+reference build, the stage parameters, the delay-compensated controller with its state
+prediction, the controller's own step and its solve), each timed around the call on the loop's
+own objects; what the step spends elsewhere (sending, logging hand-off, supervision) is the rest.
 """
 from __future__ import annotations
 
@@ -39,6 +44,27 @@ class _Status:
         self.armed, self.mode, self.landed_state = True, FlightMode.OFFBOARD, LandedState.IN_AIR
         self.battery_remaining, self.battery_voltage_v = 1.0, 16.0
         self.system_status, self.critical_texts = 4, ()
+
+
+class PartTimes:
+    """Wall time of each call of some methods of the loop's objects (wrapped in place, per object)."""
+
+    def __init__(self):
+        self.ms: dict[str, list[float]] = {}
+
+    def wrap(self, name: str, obj, method: str) -> None:
+        inner = getattr(obj, method)
+        samples = self.ms.setdefault(name, [])
+        clock = time.perf_counter
+
+        def timed(*args, **kwargs):
+            t0 = clock()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                samples.append((clock() - t0) * 1e3)
+
+        setattr(obj, method, timed)
 
 
 class HoverLink:
@@ -112,6 +138,15 @@ def measure(args) -> dict:
                          executor=MissionExecutor(model, VehicleLimits(), Geofence(), lambda e: None, "bench"))
     loop = ControlLoop(LoopConfig(manage_gc=True), LoopPorts(autopilot=AutopilotPortAdapter(link)), stack)
     loop.phase = FlightPhase.FLYING
+    parts = PartTimes()
+    parts.wrap("reference (mission + build)", loop.executor, "reference")
+    parts.wrap("stage parameters", loop.stage_params, "stage_params")
+    parts.wrap("controller (prediction + shift + step)", loop.controller, "step_at")
+    parts.wrap("state prediction", loop.compensator, "predict")
+    parts.wrap(f"{args.controller} step", stack.controller, "step")
+    solver = getattr(stack.controller, "solver", None)
+    if solver is not None:
+        parts.wrap(f"{args.controller} solve", solver, "solve")
     link.start()
     time.sleep(0.2)
     t0 = time.monotonic()
@@ -128,6 +163,7 @@ def measure(args) -> dict:
                  "command_gaps": st.command_gaps, "predicted_steps": st.predicted_steps,
                  "latency_ms": distribution(lat), "step_ms": distribution(step),
                  "period_ms": distribution(st.period_ms.values()), "gc_collections": st.gc_collections},
+        "parts_ms": {name: distribution(v) for name, v in parts.ms.items()},
         "machine": {"cpus": os.cpu_count(), "loadavg_1min": round(os.getloadavg()[0], 2)},
     }
 
@@ -148,5 +184,12 @@ def run(args) -> int:
             ["step median / p99", f"{lp['step_ms']['median']:.3f} / {lp['step_ms']['p99']:.3f} ms"],
             ["machine load (1 min)", f"{result['machine']['loadavg_1min']} on {result['machine']['cpus']} CPUs"]]
     print_table(["metric", "value"], rows, title=f"control loop alone ({result['controller']})")
+    step_median = lp["step_ms"]["median"] or 0.0
+    part_rows = [[name, f"{d['median']:.3f} / {d['p99']:.3f} ms",
+                  f"{100 * d['median'] / step_median:.0f} %" if step_median else "-"]
+                 for name, d in result["parts_ms"].items() if d["n"]]
+    print()
+    print_table(["part of the step", "median / p99", "of the step median"], part_rows,
+                title="where the step goes (nested: the controller includes the prediction, the step its solve)")
     print(f"\nwrote {out}")
     return 0

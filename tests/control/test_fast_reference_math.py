@@ -1,7 +1,7 @@
-"""The fast forms of the per-step reference math (CasADi kernels, onboard/control/kernels.py)
-compute the same numbers as their readable numpy reference forms, on random valid inputs and on
-the edge cases the numpy code handles (rotations > 139°, yaw wrap, degenerate thrust axes,
-clipping)."""
+"""The fast forms of the per-step reference math (CasADi kernels, onboard/control/kernels.py, and
+plain floats for the observer's 3-vectors) compute the same numbers as their readable numpy
+reference forms, on random valid inputs and on the edge cases the numpy code handles (rotations
+> 139°, yaw wrap, degenerate thrust axes, the zero-rotation guard, clipping)."""
 from __future__ import annotations
 
 import threading
@@ -11,6 +11,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from onboard.control.base import ReferenceWindow
+from onboard.control.delay import shift_reference, shift_reference_numpy
+from onboard.control.nmpc.disturbance import (
+    correct_reference,
+    correct_reference_numpy,
+    filter_step,
+    filter_step_numpy,
+)
 from onboard.control.trajectories import Figure8, FlatState, PeriodicMorph, ReferenceBuilder
 from onboard.control.trajectories.flatness import flat_state, flat_state_numpy, rotor_thrusts, rotor_thrusts_numpy
 from onboard.control.trajectories.template import FlatOutputs
@@ -21,6 +29,8 @@ MODEL = VehicleModel.default()
 SPIN = spin_signs(MODEL.spin_ccw)
 RTOL = 1e-12
 FIELDS = ("rot", "quat_wxyz", "rate_flu_rad_s", "ang_acc_flu_rad_s2", "thrust_n", "torque_flu_nm")
+WINDOW_FIELDS = ("pos_enu_m", "vel_enu_m_s", "acc_enu_m_s2", "jerk_enu_m_s3", "yaw_rad", "quat_wxyz",
+                 "rate_flu_rad_s", "thrusts_n", "size_m")
 SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -145,3 +155,100 @@ def test_that_the_reference_window_equals_the_numpy_form_along_a_figure8(t_s):
     cfg = MODEL.config.rotor
     assert_same(window.thrusts_n, rotor_thrusts_numpy(params, ref.thrust_n, ref.torque_flu_nm, SPIN,
                                                       cfg.thrust_min_n, cfg.thrust_max_n), "thrusts")
+
+
+# ------------------------------------------------------------ offset-free target (correct_reference)
+def random_quats(rng: np.random.Generator, m: int, tilt_rad: float) -> np.ndarray:
+    """Unit quaternions tilted up to ``tilt_rad`` from level, any heading, w >= 0."""
+    axis = rng.normal(size=(m, 3))
+    axis[:, 2] = 0.0
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    tilt = rng.uniform(0, tilt_rad, m)
+    yaw = rng.uniform(-np.pi, np.pi, m)
+    q_tilt = np.column_stack([np.cos(tilt / 2), np.sin(tilt / 2)[:, None] * axis])
+    q_yaw = np.column_stack([np.cos(yaw / 2), np.zeros((m, 2)), np.sin(yaw / 2)])
+    w1, x1, y1, z1 = q_tilt.T
+    w2, _, _, z2 = q_yaw.T
+    return np.column_stack([w1 * w2 - z1 * z2, x1 * w2 + y1 * z2, y1 * w2 - x1 * z2, w1 * z2 + z1 * w2])
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1), m=st.sampled_from([2, 21]), force_scale=st.sampled_from([0.0, 0.5, 3.0]),
+       limits=st.sampled_from([(0.0, 6.5), (1.5, 3.5)]))
+def test_that_correct_reference_equals_its_numpy_form(seed, m, force_scale, limits):
+    rng = np.random.default_rng(seed)
+    params = random_params(rng, m, geometry_noise_m=0.02)
+    quat = random_quats(rng, m, 1.2)
+    u_ref = rng.uniform(0.5, 6.0, (m - 1, 4))
+    force, torque = rng.normal(0, force_scale, 3), rng.normal(0, 0.1 * force_scale, 3)
+    args = (params, quat, u_ref, force, torque, MODEL.spin_ccw, *limits)
+    q_fast, u_fast = correct_reference(*args)
+    q_ref, u_ref_new = correct_reference_numpy(*args)
+    assert_same(q_fast, q_ref, "quat")
+    assert_same(u_fast, u_ref_new, "thrusts")
+    if force_scale == 0.0:        # no estimate: no rotation (the zero-axis guard), thrusts as given but clipped
+        assert_same(q_fast, quat, "quat unchanged")
+        assert_same(u_fast, np.clip(u_ref, *limits), "thrusts unchanged")
+
+
+def test_that_correct_reference_gives_nan_where_numpy_does_for_a_cancelled_thrust():
+    rng = np.random.default_rng(11)
+    params, quat = random_params(rng, 21), random_quats(rng, 21, 0.3)
+    u_ref = np.full((20, 4), 1.0)
+    z_ref = np.array([2 * (quat[4, 1] * quat[4, 3] + quat[4, 0] * quat[4, 2]),
+                      2 * (quat[4, 2] * quat[4, 3] - quat[4, 0] * quat[4, 1]),
+                      1 - 2 * (quat[4, 1] ** 2 + quat[4, 2] ** 2)])
+    force = 4.0 * z_ref          # the estimate cancels stage 4's thrust vector (4 × 1 N along z_ref)
+    with np.errstate(all="ignore"):
+        fast = correct_reference(params, quat, u_ref, force, np.zeros(3), MODEL.spin_ccw, 0.0, 6.5)
+        ref = correct_reference_numpy(params, quat, u_ref, force, np.zeros(3), MODEL.spin_ccw, 0.0, 6.5)
+    assert np.isnan(ref[0][4]).all() and np.isfinite(ref[0][5]).all()
+    for a, b, what in zip(fast, ref, ("quat", "thrusts")):
+        assert_same(a, b, what)
+
+
+# ------------------------------------------------------------------- delay shift (shift_reference)
+def random_window(rng: np.random.Generator, m: int, yaw_step: float) -> ReferenceWindow:
+    return ReferenceWindow(dt_s=0.05, pos_enu_m=rng.normal(0, 2, (m, 3)), vel_enu_m_s=rng.normal(0, 2, (m, 3)),
+                           acc_enu_m_s2=rng.normal(0, 3, (m, 3)), jerk_enu_m_s3=rng.normal(0, 10, (m, 3)),
+                           yaw_rad=rng.uniform(-np.pi, np.pi) + np.cumsum(rng.normal(0, yaw_step, m)),
+                           quat_wxyz=random_quats(rng, m, 0.8), rate_flu_rad_s=rng.normal(0, 1, (m, 3)),
+                           thrusts_n=rng.uniform(0, 6.5, (m, 4)), size_m=rng.uniform(0.284, 0.414, m))
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1), m=st.sampled_from([2, 21]), delta_s=st.floats(-0.01, 0.08),
+       yaw_step=st.sampled_from([0.05, 3.0]))
+def test_that_shift_reference_equals_its_numpy_form(seed, m, delta_s, yaw_step):
+    window = random_window(np.random.default_rng(seed), m, yaw_step)
+    fast, ref = shift_reference(window, delta_s), shift_reference_numpy(window, delta_s)
+    for name in WINDOW_FIELDS:
+        assert_same(getattr(fast, name), getattr(ref, name), name)
+    assert fast.dt_s == ref.dt_s
+
+
+def test_that_shift_reference_moves_yaw_along_the_shorter_arc_across_pi():
+    window = random_window(np.random.default_rng(12), 21, 0.05)
+    window.yaw_rad = np.angle(np.exp(1j * np.linspace(2.5, 4.0, 21)))    # wraps from +π to −π at row ~9
+    fast = shift_reference(window, 0.025)
+    steps = np.angle(np.exp(1j * (fast.yaw_rad - window.yaw_rad)))[:-1]
+    np.testing.assert_allclose(steps, 0.0375, atol=1e-12)                 # half a row ahead, never 2π off
+    assert_same(fast.yaw_rad, shift_reference_numpy(window, 0.025).yaw_rad, "yaw")
+
+
+# -------------------------------------------------------------- disturbance observer (filter_step)
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1), scale=st.sampled_from([0.01, 1.0, 50.0]))
+def test_that_the_observer_filter_step_equals_its_numpy_form_clipped_or_not(seed, scale):
+    rng = np.random.default_rng(seed)
+    row = random_params(rng, 1)[0]
+    state, predicted = rng.normal(0, 1, 13), rng.normal(0, 1, 13)
+    predicted[3:6] = state[3:6] + rng.normal(0, 1e-3 * scale, 3)
+    predicted[10:13] = state[10:13] + rng.normal(0, 1e-2 * scale, 3)
+    force, torque = rng.normal(0, 1, 3), rng.normal(0, 0.05, 3)
+    args = (row, state, predicted, 0.01, 0.05, 0.05, 5.0, 0.3)
+    fast = filter_step(force.tolist(), torque.tolist(), *(a.tolist() for a in args[:3]), *args[3:])
+    ref = filter_step_numpy(force, torque, *args)
+    for a, b, what in zip(fast, ref, ("force", "torque")):
+        assert_same(np.array(a), b, what)
+    assert np.linalg.norm(fast[0]) <= 5.0 + 1e-12 and np.linalg.norm(fast[1]) <= 0.3 + 1e-12

@@ -265,12 +265,17 @@ def _stage_thrusts_function() -> ca.Function:
     return ca.Function("rotor_thrusts_stage", [p, wrench, spin, lo, hi], [t])
 
 
-def solve_allocation_sx(p, spin, wrench) -> list:
-    """t with H t = wrench for one stage's parameters ``p`` (SX), H as :func:`allocation_matrices`."""
+def allocation_rows_sx(p, spin) -> list[list]:
+    """Rows 1-3 of :func:`allocation_matrices` (row 0 is all ones) for one stage's ``p`` (SX)."""
     mx = [p[layout.SL_MOTOR_XY.start + 2 * k] for k in range(4)]
     my = [p[layout.SL_MOTOR_XY.start + 2 * k + 1] for k in range(4)]
     cog_x, cog_y, kappa = p[_E["cog_x_m"]], p[_E["cog_y_m"]], p[_E["kappa_m"]]
-    rows = [[my[k] - cog_y for k in range(4)], [cog_x - mx[k] for k in range(4)], [kappa * spin[k] for k in range(4)]]
+    return [[my[k] - cog_y for k in range(4)], [cog_x - mx[k] for k in range(4)], [kappa * spin[k] for k in range(4)]]
+
+
+def solve_allocation_sx(p, spin, wrench) -> list:
+    """t with H t = wrench for one stage's parameters ``p`` (SX), H as :func:`allocation_matrices`."""
+    rows = allocation_rows_sx(p, spin)
     e = [[row[k] - row[0] for k in (1, 2, 3)] for row in rows]   # Σ_{k≥1} (h_k − h_0) t_k = τ − h_0 T
     rhs = [wrench[i + 1] - rows[i][0] * wrench[0] for i in range(3)]
     cof = [[e[1][1] * e[2][2] - e[1][2] * e[2][1], e[0][2] * e[2][1] - e[0][1] * e[2][2], e[0][1] * e[1][2] - e[0][2] * e[1][1]],
