@@ -25,10 +25,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from onboard.errors import ConfigError
 from onboard.frames import MocapAlignment
 from onboard.mocap.config import MocapSection
-from onboard.mocap.source import MocapSample, MocapState
+from onboard.mocap.source import MocapSample, MocapState, SourceBase
 from onboard.threads import join_thread
 
 log = logging.getLogger(__name__)
@@ -52,28 +51,18 @@ def pose_from_natnet(pos_m, rot_xyzw, alignment: MocapAlignment):
     return alignment.lab_to_enu(np.asarray(pos_m, dtype=float), q / norm)
 
 
-class NatNetSource:
+class NatNetSource(SourceBase):
     """:class:`onboard.mocap.source.MocapSource` for OptiTrack Motive (NatNet)."""
 
+    system, package, module = "natnet", "natnet", "natnet"
+
     def __init__(self, cfg: MocapSection):
-        try:
-            import natnet  # noqa: F401
-        except ImportError as exc:
-            raise ConfigError(f"mocap.system 'natnet' needs the natnet package: {exc}") from None
-        self.cfg = cfg
-        self.alignment = MocapAlignment(cfg.lab_to_enu_wxyz, cfg.lab_origin_enu_m, cfg.flu_to_body_wxyz)
-        self.state = MocapState.CLOSED
-        self.error: str | None = None
-        self._on_sample: Callable[[MocapSample], None] | None = None
+        super().__init__(cfg)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._body_id: int | None = None
         self._body_names: list[str] | None = None
         self._last_frame_rx = -math.inf
-        self.connects = 0
-        self.disconnects = 0
-        self.frames = 0
-        self.server = ""
 
     def start(self, on_sample: Callable[[MocapSample], None]) -> None:
         if self._thread is not None:
@@ -85,11 +74,7 @@ class NatNetSource:
         self._thread.start()
 
     def stats(self) -> dict:
-        return {"system": "natnet", "state": self.state.value, "host": f"{self.cfg.host}:{self.cfg.server_port}",
-                "transport": "multicast" if self.cfg.natnet_multicast else "unicast",
-                "body": self.cfg.body, "body_id": self._body_id, "connects": self.connects,
-                "disconnects": self.disconnects, "frames_rx": self.frames, "error": self.error,
-                "server": self.server}
+        return self._stats(transport="multicast" if self.cfg.natnet_multicast else "unicast", body_id=self._body_id)
 
     def close(self, timeout_s: float = 2.0) -> None:
         self._stop.set()
@@ -209,12 +194,6 @@ class NatNetSource:
         pose = None
         if rb is not None and rb.tracking_valid is not False:
             pose = pose_from_natnet(rb.pos, rb.rot, self.alignment)
-        self.frames += 1
         residual = rb.marker_error if rb is not None and rb.marker_error is not None else math.nan
-        sample = MocapSample(t_rx, float(frame.suffix.timestamp), int(frame.prefix.frame_number), pose is not None,
-                             None if pose is None else pose[0], None if pose is None else pose[1], residual)
-        if self._on_sample is not None:
-            try:
-                self._on_sample(sample)
-            except Exception:  # noqa: BLE001 - a consumer bug must not stop the reader
-                log.exception("mocap sample handler failed")
+        self._emit(MocapSample(t_rx, float(frame.suffix.timestamp), int(frame.prefix.frame_number), pose is not None,
+                               None if pose is None else pose[0], None if pose is None else pose[1], residual))

@@ -18,10 +18,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from onboard.errors import ConfigError
 from onboard.frames import MocapAlignment, qtm_rotmat_from_floats, quat_from_qtm_euler_deg, quat_from_rotmat
 from onboard.mocap.config import MocapSection
-from onboard.mocap.source import MocapSample, MocapState
+from onboard.mocap.source import MocapSample, MocapState, SourceBase
 from onboard.threads import join_thread
 
 log = logging.getLogger(__name__)
@@ -47,27 +46,17 @@ def pose_from_qtm(position_mm, rotation, component: str, alignment: MocapAlignme
     return alignment.lab_to_enu(pos_lab_m, q_lab)
 
 
-class QualisysSource:
+class QualisysSource(SourceBase):
     """:class:`onboard.mocap.source.MocapSource` for QTM."""
 
+    system, package, module = "qualisys", "qtm-rt", "qtm_rt"
+
     def __init__(self, cfg: MocapSection):
-        try:
-            import qtm_rt  # noqa: F401
-        except ImportError as exc:
-            raise ConfigError(f"mocap.system 'qualisys' needs the qtm-rt package: {exc}") from None
-        self.cfg = cfg
-        self.alignment = MocapAlignment(cfg.lab_to_enu_wxyz, cfg.lab_origin_enu_m, cfg.flu_to_body_wxyz)
-        self.state = MocapState.CLOSED
-        self.error: str | None = None
-        self._on_sample: Callable[[MocapSample], None] | None = None
+        super().__init__(cfg)
         self._thread: threading.Thread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop: asyncio.Event | None = None
         self._body_index: int | None = None
-        self.connects = 0
-        self.disconnects = 0
-        self.frames = 0
-        self.qtm_version = ""
 
     def start(self, on_sample: Callable[[MocapSample], None]) -> None:
         if self._thread is not None:
@@ -80,10 +69,7 @@ class QualisysSource:
         ready.wait(2.0)
 
     def stats(self) -> dict:
-        return {"system": "qualisys", "state": self.state.value, "host": f"{self.cfg.host}:{self.cfg.server_port}",
-                "body": self.cfg.body, "body_index": self._body_index, "connects": self.connects,
-                "disconnects": self.disconnects, "frames_rx": self.frames, "error": self.error,
-                "server": self.qtm_version}
+        return self._stats(body_index=self._body_index)
 
     def close(self, timeout_s: float = 2.0) -> None:
         loop, stop = self._loop, self._stop
@@ -132,7 +118,7 @@ class QualisysSource:
             return
         self.connects += 1
         try:
-            self.qtm_version = (await conn.qtm_version()).decode(errors="replace")
+            self.server = (await conn.qtm_version()).decode(errors="replace")
             names = body_names((await conn.get_parameters(parameters=["6d"])).decode(errors="replace"))
             if cfg.body not in names:
                 self.state = MocapState.ERROR
@@ -144,7 +130,7 @@ class QualisysSource:
                                      on_packet=self._on_packet)
             self.state, self.error = MocapState.STREAMING, None
             log.info("mocap: streaming %r (body %d) from %s at %g Hz", cfg.body, self._body_index,
-                     self.qtm_version, cfg.rate_hz)
+                     self.server, cfg.rate_hz)
             stop_wait = asyncio.ensure_future(self._stop.wait())
             lost_wait = asyncio.ensure_future(lost.wait())
             await asyncio.wait({stop_wait, lost_wait}, return_when=asyncio.FIRST_COMPLETED)
@@ -171,11 +157,5 @@ class QualisysSource:
         position, rotation = bodies[idx]
         rot = rotation.matrix if self.cfg.component == "6d" else (rotation.a1, rotation.a2, rotation.a3)
         pose = pose_from_qtm((position.x, position.y, position.z), rot, self.cfg.component, self.alignment)
-        self.frames += 1
-        sample = MocapSample(t_rx, packet.timestamp * 1e-6, packet.framenumber, pose is not None,
-                             None if pose is None else pose[0], None if pose is None else pose[1])
-        if self._on_sample is not None:
-            try:
-                self._on_sample(sample)
-            except Exception:  # noqa: BLE001 - a consumer bug must not stop the reader
-                log.exception("mocap sample handler failed")
+        self._emit(MocapSample(t_rx, packet.timestamp * 1e-6, packet.framenumber, pose is not None,
+                               None if pose is None else pose[0], None if pose is None else pose[1]))

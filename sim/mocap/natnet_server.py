@@ -211,8 +211,6 @@ class NatNetServer:
             data = encode_frame(self.version, frame)
             for addr in list(self._clients):
                 self._send(addr, data, frame=True)
-        self.stats.frames_captured = self.capture.frames_captured
-        self.stats.frames_untracked = self.capture.frames_untracked
 
     # -------------------------------------------------------------- requests
     def _serve(self, now_s: float) -> None:
@@ -298,6 +296,7 @@ class NatNetServer:
             self.stats.frames_sent += 1
 
     def status(self) -> dict:
+        self.stats.frames_captured, self.stats.frames_untracked = self.capture.frames_captured, self.capture.frames_untracked
         return {"protocol": "natnet", "natnet_version": self.cfg.natnet_version, "port": self.port,
                 "clients": self.clients, "rate_hz": self.cfg.rate_hz, "latency_s": self.cfg.latency_s,
                 "body": self.cfg.body_name, **vars(self.stats)}

@@ -25,7 +25,6 @@ A client whose socket buffer is full loses frames (counted), as a slow TCP reade
 """
 from __future__ import annotations
 
-import collections
 import enum
 import logging
 import math
@@ -36,8 +35,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from onboard.frames import MocapAlignment, qtm_euler_deg_from_quat, qtm_floats_from_rotmat, quat_multiply, \
-    rotmat_from_quat
+from onboard.frames import qtm_euler_deg_from_quat, qtm_floats_from_rotmat, rotmat_from_quat
+from sim.mocap.capture import MocapCapture, MocapFrame
 from sim.mocap.config import MocapServerCfg
 
 log = logging.getLogger(__name__)
@@ -79,17 +78,6 @@ def packet(kind: PacketType, payload: bytes) -> bytes:
 
 def text_packet(kind: PacketType, text: str) -> bytes:
     return packet(kind, text.encode("ascii", "replace") + b"\0")
-
-
-@dataclass(frozen=True)
-class MocapFrame:
-    """One capture: the rigid body's lab-frame pose (None: not tracked)."""
-
-    frame_number: int
-    timestamp_us: int
-    pos_lab_mm: np.ndarray | None
-    q_lab_body: np.ndarray | None
-    residual_mm: float = 0.3
 
 
 def encode_frame(frame: MocapFrame, components: tuple[Component, ...]) -> bytes:
@@ -142,20 +130,11 @@ class QtmRtServer:
         """``clock() -> s``: the QTM computer's clock for the frame timestamps (wall time; None:
         the sim time passed to :meth:`step`)."""
         self.cfg = cfg
-        self._clock = clock
         self.stats = ServerStats()
-        self.alignment = MocapAlignment(cfg.lab_to_enu_wxyz, cfg.lab_origin_enu_m, cfg.flu_to_body_wxyz)
-        self._rng = np.random.default_rng(seed + 4243)
+        self.capture = MocapCapture(cfg, seed, clock)   # the simulated cameras (rate, noise, latency, faults)
+        self.captures = self.capture.captures
         self._clients: list[_Client] = []
-        self._pending: collections.deque[tuple[float, MocapFrame]] = collections.deque()
-        self._frame_number = 0
-        self._next_capture_s = 0.0
         self._next_poll_s = 0.0
-        self._latest: MocapFrame | None = None
-        self._frozen: MocapFrame | None = None
-        # (capture time, the reported pose in ENU) of recent frames: lets the sim match a vision
-        # sample that comes back over MAVLink to its capture (end-to-end latency)
-        self.captures: collections.deque[tuple[float, np.ndarray]] = collections.deque(maxlen=200)
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -183,9 +162,7 @@ class QtmRtServer:
         """One sim step: capture a frame when one is due, send the frames whose latency has passed,
         serve the clients' commands. ``tracked=False``: the body is hidden (NaN frames);
         ``frozen=True``: the cameras keep sending the last pose (a stuck pipeline)."""
-        if now_s + 1e-9 >= self._next_capture_s:
-            self._next_capture_s = max(self._next_capture_s + 1.0 / self.cfg.rate_hz, now_s)
-            self._capture(now_s, pos_enu_m, quat_enu_flu, tracked, frozen)
+        released = self.capture.step(now_s, pos_enu_m, quat_enu_flu, tracked, frozen)
         # One zero-timeout select per step for the listener and every client (no exception-driven
         # accept()/recv() polling: this runs at the physics rate).
         # Commands and new clients are served every POLL_PERIOD_S, not every physics step.
@@ -202,38 +179,12 @@ class QtmRtServer:
         for c in list(self._clients):
             if c.sock in readable:
                 self._read(c, now_s)
-        while self._pending and self._pending[0][0] <= now_s:
-            _, frame = self._pending.popleft()
-            self._latest = frame
+        for frame in released:
             for c in self._clients:
                 if c.stream and frame.frame_number % c.every_n == 0:
                     self._queue_frame(c, frame, c.stream)
         for c in list(self._clients):
             self._flush(c)
-
-    def _capture(self, now_s: float, pos_enu_m, quat_enu_flu, tracked: bool, frozen: bool) -> None:
-        self._frame_number += 1
-        self.stats.frames_captured += 1
-        t_us = int(round((self._clock() if self._clock is not None else now_s) * 1e6))
-        if frozen and self._frozen is not None:
-            f = self._frozen
-            frame = MocapFrame(self._frame_number, t_us, f.pos_lab_mm, f.q_lab_body, f.residual_mm)
-        elif not tracked:
-            self.stats.frames_untracked += 1
-            frame = MocapFrame(self._frame_number, t_us, None, None)
-        else:
-            c = self.cfg
-            pos_lab, q_lab = self.alignment.enu_to_lab(pos_enu_m, quat_enu_flu)
-            n = self._rng.standard_normal(6)
-            half = 0.5 * c.att_noise_rad * n[3:6]
-            q_lab = quat_multiply(q_lab, np.array([1.0, *half]))
-            q_lab /= np.linalg.norm(q_lab)
-            frame = MocapFrame(self._frame_number, t_us, (pos_lab + c.pos_noise_m * n[0:3]) * 1000.0, q_lab)
-            reported = np.asarray(frame.pos_lab_mm, dtype=np.float32).astype(float) / 1000.0
-            self.captures.append((now_s, self.alignment.lab_to_enu(reported, q_lab)[0]))
-        if not frozen:
-            self._frozen = frame if frame.pos_lab_mm is not None else self._frozen
-        self._pending.append((now_s + self.cfg.latency_s, frame))
 
     # ------------------------------------------------------------ connections
     def _accept(self) -> None:
@@ -322,10 +273,10 @@ class QtmRtServer:
             comps = self._components(c, args)
             if comps is None:
                 return
-            if self._latest is None:
+            if self.capture.latest is None:
                 c.tx += packet(PacketType.NO_MORE_DATA, b"")
             else:
-                self._queue_frame(c, self._latest, comps)
+                self._queue_frame(c, self.capture.latest, comps)
         elif cmd == "streamframes":
             self._stream(c, args)
         elif cmd == "takecontrol":
@@ -438,6 +389,7 @@ class QtmRtServer:
         del c.tx[:n]
 
     def status(self) -> dict:
+        self.stats.frames_captured, self.stats.frames_untracked = self.capture.frames_captured, self.capture.frames_untracked
         return {"protocol": "qtm", "port": self.port, "clients": self.clients, "rate_hz": self.cfg.rate_hz,
                 "latency_s": self.cfg.latency_s, "body": self.cfg.body_name, **vars(self.stats)}
 
