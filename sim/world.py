@@ -17,7 +17,8 @@ loop or the real-time sim vehicle alike).
   Touching a panel is a collision; the smallest clearance to each gap's panels is tracked.
   Clearance = smallest distance between the rim and the panels, from points sampled along the
   edges of both (exact per point; edge-to-edge distances within a fraction of a millimetre).
-- **Objects:** shapes from the catalogue (onboard/interface/objects.toml) or inline, hanging at a
+- **Objects:** the sim's own true objects (sim/worlds/objects.toml, by ``object_id``; not the
+  mission side's catalogue) or inline, hanging at a
   known spot (held from above, so the vehicle can rise around it from below) or resting on the
   floor. Capture: while the object's footprint (its cross-section at the ring's plane) lies inside
   the ring's opening, contracting until the opening touches it captures it: the servo stalls at
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -40,7 +42,6 @@ import numpy as np
 
 from onboard.errors import ConfigError
 from onboard.frames import rot_z, rotmat_from_quat  # pure math (one home); the physics here is the sim's own
-from onboard.interface.catalogue import PayloadObject, default_catalogue, shape_inertia
 from onboard.interface.missionfile import read_toml
 from sim.plant_types import GRAVITY_M_S2
 from sim.truth_vehicle import Payload, TruthVehicle, load_truth_vehicle
@@ -106,7 +107,8 @@ class GapConfig(_Cfg):
 
 
 class ObjectConfig(_Cfg):
-    """A graspable object: ``object_id`` from the catalogue, or shape + dimensions + mass."""
+    """A graspable object: ``object_id`` from the sim's objects (sim/worlds/objects.toml), or
+    shape + dimensions + mass."""
 
     name: str
     pos_enu_m: tuple[float, float, float]          # its COG
@@ -434,15 +436,69 @@ class WorldObject:
         return Obb(self.pos_enu_m.copy(), rot_z(self.yaw_rad), np.asarray(self.dims_m) / 2)
 
 
-def _make_object(cfg: ObjectConfig, catalogue: dict[str, PayloadObject]) -> WorldObject:
+class TrueObject(_Cfg):
+    """One of the sim's true objects (sim/worlds/objects.toml)."""
+
+    dimensions_m: tuple[float, float, float]       # full extents, z vertical
+    mass_kg: float
+    shape: str = "box"                             # box | cylinder (axis z, diameter x) | ellipsoid
+    inertia_kg_m2: tuple[float, float, float] | None = None   # principal, about its COG; None: from the shape
+    description: str = ""
+
+    def __post_init__(self):
+        _positive("object dimensions_m and mass_kg", *self.dimensions_m, self.mass_kg)
+        solid_inertia(self.shape, self.dimensions_m, self.mass_kg)   # the shape is known
+
+
+class _ObjectsFile(_Cfg):
+    schema_version: int
+    objects: dict[str, TrueObject]
+
+
+OBJECTS_FILE = WORLDS_DIR / "objects.toml"
+
+
+def solid_inertia(shape: str, dimensions_m, mass_kg: float) -> tuple[float, float, float]:
+    """Principal inertia about the COG of a homogeneous box, z-axis cylinder or ellipsoid, from
+    the semi-extents (a, b, c): box m/3 (b²+c², ...), ellipsoid m/5 (b²+c², ...), cylinder of
+    radius a and half-height c: m (3a² + 4c²)/12 about x and y, m a²/2 about z."""
+    a, b, c = (0.5 * float(d) for d in dimensions_m)
+    k = {"box": mass_kg / 3.0, "ellipsoid": mass_kg / 5.0}.get(shape)
+    if k is not None:
+        return (k * (b * b + c * c), k * (a * a + c * c), k * (a * a + b * b))
+    if shape == "cylinder":
+        side = mass_kg * (3.0 * a * a + 4.0 * c * c) / 12.0
+        return (side, side, 0.5 * mass_kg * a * a)
+    raise ConfigError(f"unknown object shape {shape!r} (box, cylinder or ellipsoid)")
+
+
+def true_objects(path: str | Path | None = None) -> dict[str, TrueObject]:
+    """The sim's true objects by id (default sim/worlds/objects.toml)."""
+    p = Path(path) if path is not None else OBJECTS_FILE
+    return _true_objects(str(p))
+
+
+@lru_cache(maxsize=4)
+def _true_objects(path: str) -> dict[str, TrueObject]:
+    try:
+        doc = msgspec.convert(read_toml(Path(path)), _ObjectsFile)
+    except (OSError, msgspec.ValidationError, ValueError) as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    if doc.schema_version != SCHEMA_VERSION:
+        raise ConfigError(f"{path}: schema_version must be {SCHEMA_VERSION}")
+    return doc.objects
+
+
+def _make_object(cfg: ObjectConfig, catalogue: dict[str, TrueObject]) -> WorldObject:
     if cfg.object_id is not None:
         if cfg.object_id not in catalogue:
-            raise ConfigError(f"object {cfg.name}: unknown object_id {cfg.object_id!r}")
+            raise ConfigError(f"object {cfg.name}: unknown object_id {cfg.object_id!r} (sim/worlds/objects.toml)")
         o = catalogue[cfg.object_id]
-        shape, dims, mass, inertia = o.shape, o.dimensions_m, o.mass_kg, o.inertia_kg_m2
+        shape, dims, mass = o.shape, o.dimensions_m, o.mass_kg
+        inertia = o.inertia_kg_m2 or solid_inertia(shape, dims, mass)
     else:
         shape, dims, mass = cfg.shape, cfg.dimensions_m, cfg.mass_kg
-        inertia = shape_inertia(shape, dims, mass)
+        inertia = solid_inertia(shape, dims, mass)
     return WorldObject(cfg.name, shape, tuple(dims), mass, tuple(inertia), cfg.support,
                        np.asarray(cfg.pos_enu_m, dtype=float), cfg.yaw_rad)
 
@@ -502,7 +558,7 @@ class World:
     """Solids and objects around one vehicle; see the module docstring."""
 
     def __init__(self, config: WorldConfig, vehicle: TruthVehicle | None = None,
-                 catalogue: dict[str, PayloadObject] | None = None, drop_margin_m: float = 0.005):
+                 catalogue: dict[str, TrueObject] | None = None, drop_margin_m: float = 0.005):
         """``vehicle``: the true vehicle's geometry (default the sim's, sim/truth_vehicle.toml)."""
         self.config = config
         self.model = vehicle if vehicle is not None else load_truth_vehicle()
@@ -510,7 +566,7 @@ class World:
             raise TypeError(f"World needs the sim's TruthVehicle, not {type(self.model).__name__}")
         self.rim_width_m = self.model.body.rim_width_m
         self.drop_margin_m = drop_margin_m
-        cat = catalogue if catalogue is not None else default_catalogue()
+        cat = catalogue if catalogue is not None else true_objects()
         self.objects = [_make_object(o, cat) for o in config.objects]
         self._gaps = [(g, gap_panels(g)) for g in config.gaps]
         self.gap_records = {g.name: GapRecord(g.name) for g in config.gaps}

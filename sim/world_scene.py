@@ -7,7 +7,6 @@ from pathlib import Path
 
 from onboard.interface import foxglove as fx
 from onboard.interface import scene as sc
-from onboard.interface.catalogue import default_catalogue
 
 
 def world_entities(world, t_ns: int, prefix: str = "world") -> list[dict]:
@@ -25,7 +24,9 @@ def world_entities(world, t_ns: int, prefix: str = "world") -> list[dict]:
         out.append(sc.opening_frame(t_ns, f"{prefix}/{gap.name}/frame", gap.centre_enu_m, gap.normal_enu,
                                     gap.width_m, gap.height_m, bar_m=0.01,
                                     label=f"{gap.name} {gap.width_m * 100:.0f} x {gap.height_m * 100:.0f} cm"))
-    cat = default_catalogue()
+    from sim.world import true_objects
+
+    cat = true_objects()
     for obj in world.objects:
         if obj.object_id is not None and obj.object_id in cat:
             shape, dims = cat[obj.object_id].shape, cat[obj.object_id].dimensions_m

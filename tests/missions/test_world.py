@@ -210,3 +210,17 @@ def test_that_a_start_inside_a_wall_is_refused_and_the_worlds_own_start_is_free(
         assert w.config.start is not None
         w.check_start(pos, yaw, 0.414)
     assert tuple(World(load_world("gap_horizontal")).start_pose()[0]) == (-2.0, 0.0, 0.06)
+
+
+def test_that_the_sims_true_objects_agree_with_the_mission_catalogue_today():
+    """The world's objects are the sim's own (sim/worlds/objects.toml) and its inertia formulae
+    its own; today they match what the mission side is told (the paper knows its objects)."""
+    from onboard.interface.catalogue import default_catalogue
+    from sim.world import solid_inertia, true_objects
+
+    told, truth = default_catalogue(), true_objects()
+    assert set(truth) == set(told)
+    for oid, o in truth.items():
+        assert (o.shape, o.dimensions_m, o.mass_kg) == (told[oid].shape, told[oid].dimensions_m, told[oid].mass_kg)
+        np.testing.assert_allclose(solid_inertia(o.shape, o.dimensions_m, o.mass_kg), told[oid].inertia_kg_m2,
+                                   rtol=1e-12)

@@ -39,7 +39,6 @@ ALLOWED_ONBOARD = {
     "onboard.mavlink.ardupilot": None,
     "onboard.mavlink.firmware": None,
     "onboard.interface.missionfile": {"read_toml"},   # the TOML reader only
-    "onboard.interface.catalogue": None,         # the objects of the world (known in advance, as in the paper)
     "onboard.interface.foxglove": None,          # visualisation schemas (sim/world_scene.py)
     "onboard.interface.scene": None,
     "onboard.service.flightlog": None,           # sim/world_scene.py draws a flight log
