@@ -20,9 +20,10 @@ class ServerThread:
         self.pose = pose
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
+        self.t0 = time.monotonic()      # the server's clock is time.monotonic() - t0
 
     def _run(self):
-        t0 = time.monotonic()
+        self.t0 = t0 = time.monotonic()
         while not self._stop.is_set():
             t = time.monotonic() - t0
             pos, quat, tracked, frozen = self.pose(t)

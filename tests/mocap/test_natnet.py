@@ -58,9 +58,10 @@ def test_that_a_y_up_motive_pose_lands_in_enu_with_the_documented_alignment():
 
 
 @pytest.mark.parametrize("version", ["3.0", "4.1"])
-def test_that_natnet_frames_arrive_at_the_rate_with_the_pose_in_enu_when_motive_streams_y_up(version):
-    with ServerThread(_server_cfg(rate_hz=100.0, natnet_version=version), lambda t: (*truth(t), True, False),
-                      NatNetServer) as srv:
+def test_that_natnet_frames_arrive_at_the_rate_and_latency_with_the_pose_in_enu_when_motive_streams_y_up(version):
+    latency_s = 0.02
+    with ServerThread(_server_cfg(rate_hz=100.0, natnet_version=version, latency_s=latency_s),
+                      lambda t: (*truth(t), True, False), NatNetServer) as srv:
         samples, src = [], open_source(_source_cfg(srv.server.port))
         assert isinstance(src, NatNetSource)
         src.start(samples.append)
@@ -85,6 +86,9 @@ def test_that_natnet_frames_arrive_at_the_rate_with_the_pose_in_enu_when_motive_
         err = quat_multiply(quat * np.array([1, -1, -1, -1]), s.quat_wxyz)
         assert 2 * np.degrees(np.arccos(min(1.0, abs(err[0])))) < 0.5
     assert server["clients_dropped"] == 1          # the source said NAT_DISCONNECT when it closed
+    delays = sorted(s.t_rx_s - (srv.t0 + s.t_mocap_s) for s in samples)   # capture → arrival
+    print(f"\nNatNet {version}: {rate} frames/s, capture → arrival min {delays[0] * 1e3:.1f} ms, median {delays[len(delays) // 2] * 1e3:.1f} ms")
+    assert latency_s - 0.001 < delays[0] and delays[len(delays) // 2] < latency_s + 0.03, delays[::20]
 
 
 def test_that_a_dropout_and_a_frozen_natnet_stream_are_detected_and_counted():
@@ -140,3 +144,17 @@ def test_that_an_unknown_rigid_body_is_an_error_naming_the_bodies_motive_has():
             assert "'ringrotor'" in src.error and "other" in src.error
         finally:
             src.close()
+
+
+def test_that_the_mocap_check_passes_on_the_natnet_body_and_names_motive():
+    from types import SimpleNamespace
+
+    from onboard.mocap.check import check_mocap
+    from onboard.service.check import Verdict
+
+    with ServerThread(_server_cfg(rate_hz=100.0), lambda t: (*truth(t), True, False), NatNetServer) as srv:
+        cfg = _source_cfg(srv.server.port, lost_after_s=0.5)
+        verdict, text = check_mocap(SimpleNamespace(cfg=SimpleNamespace(mocap=cfg), timeout_s=1.0))
+    assert verdict in (Verdict.PASS, Verdict.WARN), text
+    assert text.startswith(f"natnet 127.0.0.1:{srv.server.port} Motive (ringrotor-sim)"), text
+    assert "'ringrotor' at" in text and "0 dropouts" in text, text
