@@ -9,7 +9,9 @@
 - jump: the pose moves faster than ``max_speed_m_s`` / ``max_rate_rad_s`` allow between two frames
   (a body swap or a mis-fit). The frame is forwarded with a new ODOMETRY ``reset_counter`` so the
   autopilot's estimator re-initialises on it rather than fusing a step.
-- frames whose number does not increase are stale (reordered or a restarted system) and dropped.
+- frames whose number does not increase are stale (a duplicate or reordered datagram) and dropped;
+  a frame number more than 0.1 s of frames (at least 10) behind the last is a restarted system
+  (QTM or Motive started again: its numbering starts over), counted in ``restarts`` and taken.
 """
 from __future__ import annotations
 
@@ -47,6 +49,7 @@ class MocapCounters:
     freezes: int = 0
     jumps: int = 0
     stale_frames: int = 0
+    restarts: int = 0
     reset_counter: int = 0
 
 
@@ -69,10 +72,11 @@ class MocapMonitor:
         c.frames += 1
         silent = s.t_rx_s - self._last_rx_s > self.cfg.lost_after_s
         self._last_rx_s = s.t_rx_s
-        if self._last_frame_number is not None and s.frame_number <= self._last_frame_number \
-                and self._last_frame_number - s.frame_number < 1_000_000:
-            c.stale_frames += 1
-            return Verdict.DROP
+        if self._last_frame_number is not None and s.frame_number <= self._last_frame_number:
+            if self._last_frame_number - s.frame_number <= max(10, int(0.1 * self.cfg.rate_hz)):
+                c.stale_frames += 1
+                return Verdict.DROP
+            c.restarts += 1
         self._last_frame_number = s.frame_number
         if not s.tracked:
             c.untracked_frames += 1

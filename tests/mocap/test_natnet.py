@@ -158,3 +158,22 @@ def test_that_the_mocap_check_passes_on_the_natnet_body_and_names_motive():
     assert verdict in (Verdict.PASS, Verdict.WARN), text
     assert text.startswith(f"natnet 127.0.0.1:{srv.server.port} Motive (ringrotor-sim)"), text
     assert "'ringrotor' at" in text and "0 dropouts" in text, text
+
+
+def test_that_the_source_reconnects_and_its_frames_are_taken_when_motive_restarts():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = _source_cfg(port, connect_timeout_s=0.5, reconnect_period_s=0.2)
+    monitor, src = MocapMonitor(cfg), NatNetSource(cfg)
+    src.start(monitor.check)
+    try:
+        for _ in range(2):               # Motive runs, stops, starts again (frame numbers from 1)
+            good = monitor.counters.good_frames
+            with ServerThread(_server_cfg(port=port), lambda t: (*truth(t), True, False), NatNetServer):
+                assert _wait(lambda: monitor.counters.good_frames >= good + 100, 5.0), (src.stats(), monitor.counters)
+        stats = src.stats()
+    finally:
+        src.close()
+    assert stats["connects"] == 2 and stats["disconnects"] == 1, stats
+    assert monitor.counters.restarts == 1 and monitor.counters.stale_frames == 0, monitor.counters
