@@ -70,10 +70,12 @@ class PartTimes:
 class HoverLink:
     """What AutopilotPortAdapter reads of a MavlinkLink: a hover state every ``period_s``."""
 
-    def __init__(self, period_s: float = 0.01):
+    def __init__(self, period_s: float = 0.01, status=None, pos_enu_m=(0.0, 0.0, 1.0)):
         self.period_s = period_s
-        self.status = _Status()
+        self.status = status if status is not None else _Status()
+        self.pos_enu_m = np.asarray(pos_enu_m, dtype=float)
         self.sent = 0
+        self.stamps: list[float] = []       # when each state was published (host monotonic clock)
         self._listeners: list = []
         self._estimate = None
         self._stop = threading.Event()
@@ -112,7 +114,8 @@ class HoverLink:
             if delay > 0:
                 time.sleep(delay)
             now = time.monotonic()
-            self._estimate = StateEstimate(now, np.array([0.0, 0.0, 1.0]), np.zeros(3), quat, np.zeros(3), now)
+            self._estimate = StateEstimate(now, self.pos_enu_m.copy(), np.zeros(3), quat, np.zeros(3), now, "odometry")
+            self.stamps.append(now)
             for callback in self._listeners:
                 callback(self._estimate)
             next_t += self.period_s

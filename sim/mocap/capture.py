@@ -82,3 +82,23 @@ class MocapCapture:
         if not frozen:
             self._frozen = frame if frame.pos_lab_mm is not None else self._frozen
         self._pending.append((now_s + self.cfg.latency_s, frame))
+
+
+class MocapServer:
+    """What the simulated mocap servers (QTM RT, NatNet) share: a context manager over
+    ``close()`` and the number of connected clients (``self._clients``)."""
+
+    _clients: list
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    @property
+    def clients(self) -> int:
+        return len(self._clients)

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.mocap.capture import MocapCapture, MocapFrame
+from sim.mocap.capture import MocapCapture, MocapFrame, MocapServer
 from sim.mocap.config import MocapServerCfg
 
 log = logging.getLogger(__name__)
@@ -166,7 +166,7 @@ class ServerStats:
     frames_untracked: int = 0        # captured while the body was hidden (dropout fault)
 
 
-class NatNetServer:
+class NatNetServer(MocapServer):
     """Use as a context manager; :attr:`port` is the bound UDP command port."""
 
     def __init__(self, cfg: MocapServerCfg, seed: int = 1, clock=None):
@@ -188,15 +188,6 @@ class NatNetServer:
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
 
-    def __enter__(self) -> "NatNetServer":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    @property
-    def clients(self) -> int:
-        return len(self._clients)
 
     def step(self, now_s: float, pos_enu_m: np.ndarray, quat_enu_flu: np.ndarray, tracked: bool = True,
              frozen: bool = False) -> None:

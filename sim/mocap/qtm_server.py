@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from onboard.frames import qtm_euler_deg_from_quat, qtm_floats_from_rotmat, rotmat_from_quat
-from sim.mocap.capture import MocapCapture, MocapFrame
+from sim.mocap.capture import MocapCapture, MocapFrame, MocapServer
 from sim.mocap.config import MocapServerCfg
 
 log = logging.getLogger(__name__)
@@ -48,6 +48,9 @@ SIXDOF_HEADER = struct.Struct("<IHH")
 PROTOCOL_VERSIONS = (1, 8), (1, 25)     # oldest, newest supported
 MAX_PENDING_BYTES = 256 * 1024            # per client; beyond: frames are dropped
 MAX_COMMAND_BYTES = 64 * 1024
+# Commands QTM answers with a fixed text.
+_FIXED_REPLIES = {"qtmversion": "QTM Version is 2.25 (ringrotor-sim)", "byteorder": "Byte order is little endian",
+                  "takecontrol": "You are now master", "releasecontrol": "You are now a regular client"}
 POLL_PERIOD_S = 0.004                     # sim time between polls for commands and new clients
 
 
@@ -123,7 +126,7 @@ class _Client:
     closed: bool = False
 
 
-class QtmRtServer:
+class QtmRtServer(MocapServer):
     """Use as a context manager; :attr:`port` is the bound TCP port."""
 
     def __init__(self, cfg: MocapServerCfg, seed: int = 1, clock=None):
@@ -146,15 +149,6 @@ class QtmRtServer:
         self.listener.setblocking(False)
         self.port = self.listener.getsockname()[1]
 
-    def __enter__(self) -> "QtmRtServer":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    @property
-    def clients(self) -> int:
-        return len(self._clients)
 
     # --------------------------------------------------------------- capture
     def step(self, now_s: float, pos_enu_m: np.ndarray, quat_enu_flu: np.ndarray, tracked: bool = True,
@@ -259,12 +253,10 @@ class QtmRtServer:
             self._error(c, "Parse error")
             return
         cmd, args = words[0].lower(), [w.lower() for w in words[1:]]
-        if cmd == "version":
+        if cmd in _FIXED_REPLIES:
+            self._reply(c, _FIXED_REPLIES[cmd])
+        elif cmd == "version":
             self._version(c, args)
-        elif cmd == "qtmversion":
-            self._reply(c, "QTM Version is 2.25 (ringrotor-sim)")
-        elif cmd == "byteorder":
-            self._reply(c, "Byte order is little endian")
         elif cmd == "getstate":
             c.tx += packet(PacketType.EVENT, bytes([EVENT_CONNECTED]))
         elif cmd == "getparameters":
@@ -279,10 +271,6 @@ class QtmRtServer:
                 self._queue_frame(c, self.capture.latest, comps)
         elif cmd == "streamframes":
             self._stream(c, args)
-        elif cmd == "takecontrol":
-            self._reply(c, "You are now master")
-        elif cmd == "releasecontrol":
-            self._reply(c, "You are now a regular client")
         elif cmd in ("new", "start", "stop", "close", "load", "save", "loadproject", "trig", "event",
                      "calibrate", "setqtmevent"):
             self._error(c, "Not supported by the simulated QTM")

@@ -399,53 +399,21 @@ def test_that_the_loop_yields_when_someone_else_takes_the_vehicle_out_of_offboar
 
 
 # ------------------------------------------------------------------ real time, real port adapter
-class FakeLink:
-    """What AutopilotPortAdapter needs of a MavlinkLink: a thread publishes a hover state every
-    10 ms (its own phase), commands are stamped on arrival."""
+from sim.bench.loop import HoverLink  # noqa: E402  (the bench's link stand-in)
+
+
+class FakeLink(HoverLink):
+    """What AutopilotPortAdapter needs of a MavlinkLink (the bench's stand-in, sim/bench/loop.py):
+    a thread publishes a state every 10 ms at its own phase; commands are stamped on arrival."""
 
     def __init__(self):
         from onboard.mavlink.link import AutopilotStatus
 
-        self._listeners = []
-        self._estimate = None
-        self.status = AutopilotStatus()
+        super().__init__(status=AutopilotStatus(), pos_enu_m=(0.0, 0.0, 0.0))
         self.sent: list[float] = []
-        self.stamps: list[float] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def add_state_listener(self, cb):
-        self._listeners.append(cb)
-
-    def state_estimate(self):
-        return self._estimate
-
-    def autopilot_status(self):
-        return self.status
 
     def send_motor_commands(self, cmd):
         self.sent.append(time.monotonic())
-
-    def _run(self):
-        next_t = time.monotonic() + 0.0037
-        while not self._stop.is_set():
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            now = time.monotonic()
-            est = StateEstimate(now, np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3), now, "odometry")
-            self._estimate = est
-            self.stamps.append(now)
-            for cb in self._listeners:
-                cb(est)
-            next_t += 0.01
-
-    def start(self):
-        self._thread.start()
-
-    def stop(self):
-        self._stop.set()
-        self._thread.join(1.0)
 
 
 def _real_time_loop():
