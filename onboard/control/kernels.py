@@ -25,6 +25,8 @@ from collections.abc import Callable, Sequence
 import casadi as ca
 import numpy as np
 
+MAX_ROWS = 64      # larger arrays take the numpy forms (a kernel's code grows with its rows)
+
 _FUNCTIONS: dict[tuple, ca.Function] = {}
 _FUNCTIONS_LOCK = threading.Lock()
 _LOCAL = threading.local()

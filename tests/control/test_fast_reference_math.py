@@ -19,8 +19,9 @@ from onboard.control.nmpc.disturbance import (
     filter_step,
     filter_step_numpy,
 )
-from onboard.control.trajectories import Figure8, FlatState, PeriodicMorph, ReferenceBuilder
+from onboard.control.trajectories import Figure8, FlatState, Goto, PeriodicMorph, ReferenceBuilder
 from onboard.control.trajectories.flatness import flat_state, flat_state_numpy, rotor_thrusts, rotor_thrusts_numpy
+from onboard.control.trajectories.smoothstep import smoothstep_all, smoothstep_all_numpy
 from onboard.control.trajectories.template import FlatOutputs
 from onboard.model import VehicleModel, layout
 from onboard.model.allocation import spin_signs
@@ -252,3 +253,41 @@ def test_that_the_observer_filter_step_equals_its_numpy_form_clipped_or_not(seed
     for a, b, what in zip(fast, ref, ("force", "torque")):
         assert_same(np.array(a), b, what)
     assert np.linalg.norm(fast[0]) <= 5.0 + 1e-12 and np.linalg.norm(fast[1]) <= 0.3 + 1e-12
+
+
+# ----------------------------------------------------------------------- trajectory sampling
+FLAT_FIELDS = ("pos_enu_m", "vel_enu_m_s", "acc_enu_m_s2", "jerk_enu_m_s3", "snap_enu_m_s4", "yaw_rad",
+               "yaw_rate_rad_s", "yaw_acc_rad_s2")
+
+
+def assert_same_flat_outputs(fast: FlatOutputs, ref: FlatOutputs) -> None:
+    for name in FLAT_FIELDS:
+        assert_same(getattr(fast, name), getattr(ref, name), name)
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1), m=st.sampled_from([1, 5, 21]), degree=st.sampled_from([5, 7]))
+def test_that_smoothstep_equals_its_numpy_form_inside_and_outside_zero_one(seed, m, degree):
+    u = np.random.default_rng(seed).uniform(-0.5, 1.5, m)
+    u[: m // 3] = np.clip(u[: m // 3], 0.0, 1.0)             # the ends exactly, where derivatives are zeroed
+    assert_same(smoothstep_all(u, degree), smoothstep_all_numpy(u, degree), "smoothstep")
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1), m=st.sampled_from([1, 21]), degree=st.sampled_from([5, 7]))
+def test_that_goto_sampling_equals_its_numpy_form_before_during_and_after(seed, m, degree):
+    rng = np.random.default_rng(seed)
+    goto = Goto(rng.normal(0, 2, 3), rng.normal(0, 2, 3), v_max_m_s=rng.uniform(0.3, 3.0),
+                yaw_start_rad=rng.uniform(-4, 4), yaw_goal_rad=rng.uniform(-4, 4), degree=degree)
+    t = rng.uniform(-1.0, goto.duration_s + 1.0) + np.arange(m) * 0.05
+    assert_same_flat_outputs(goto.sample(t), goto.sample_numpy(t))
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1), m=st.sampled_from([1, 21]))
+def test_that_figure8_sampling_equals_its_numpy_form_in_ramps_and_cruise(seed, m):
+    rng = np.random.default_rng(seed)
+    f8 = Figure8(v_max_m_s=rng.uniform(0.5, 3.0), length_m=rng.uniform(2, 6), centre_xy_m=rng.normal(0, 2, 2),
+                 height_m=rng.uniform(0.5, 3), yaw_rad=rng.uniform(-3, 3), ramp_s=rng.uniform(0.5, 2.0))
+    t = rng.uniform(-1.0, f8.duration_s + 1.0) + np.arange(m) * 0.05
+    assert_same_flat_outputs(f8.sample(t), f8.sample_numpy(t))

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import math
 
+import casadi as ca
 import numpy as np
 
+from onboard.control.kernels import MAX_ROWS, Kernel, kernel, over_rows
 from onboard.control.trajectories.smoothstep import smoothstep_all
 from onboard.control.trajectories.template import FlatOutputs, as_times
 from onboard.errors import ConfigError
@@ -84,6 +86,20 @@ class Figure8:
         return out
 
     def sample(self, t_s) -> FlatOutputs:
+        """A CasADi kernel for up to MAX_ROWS times (onboard/control/kernels.py); the reference
+        form is :meth:`sample_numpy`."""
+        t = as_times(t_s)
+        m = t.shape[0]
+        if not 0 < m <= MAX_ROWS:
+            return self.sample_numpy(t)
+        phi = self.phase(t)
+        pos, vel, acc, jerk, snap = _figure8_kernel(m)(phi.T, self.amp_x_m, 0.5 * self.width_m, self.centre_enu_m)
+        zero = np.zeros(m)
+        return FlatOutputs(t, pos.copy(), vel.copy(), acc.copy(), jerk.copy(), snap.copy(), np.full(m, self.yaw_rad),
+                           zero, zero.copy())
+
+    def sample_numpy(self, t_s) -> FlatOutputs:
+        """Reference form of :meth:`sample` (numpy)."""
         t = as_times(t_s)
         phi = self.phase(t)
         s1, c1, s2, c2 = np.sin(phi[0]), np.cos(phi[0]), np.sin(2 * phi[0]), np.cos(2 * phi[0])
@@ -98,3 +114,25 @@ class Figure8:
         yaw = np.zeros((3, t.shape[0]))
         yaw[0] = self.yaw_rad
         return FlatOutputs.from_derivatives(t, pos, yaw)
+
+
+def _figure8_kernel(m: int) -> Kernel:
+    """Figure8.sample_numpy's position derivatives per time (compose_derivs written out), over m times."""
+    def build():
+        phi, a, b, centre = ca.SX.sym("phi", 5), ca.SX.sym("a"), ca.SX.sym("b"), ca.SX.sym("centre", 3)
+        s1, c1, s2, c2 = ca.sin(phi[0]), ca.cos(phi[0]), ca.sin(2 * phi[0]), ca.cos(2 * phi[0])
+        fx = [a * s1, a * c1, -a * s1, -a * c1, a * s1]                 # d^n/dφ^n of a sin φ
+        fy = [b * s2, 2 * b * c2, -4 * b * s2, -8 * b * c2, 16 * b * s2]   # and of b sin 2φ
+        p1, p2, p3, p4 = phi[1], phi[2], phi[3], phi[4]
+        p1_2 = p1 * p1
+        bell = [[1.0], [0.0, p1], [0.0, p2, p1_2], [0.0, p3, 3 * p1 * p2, p1_2 * p1],
+                [0.0, p4, 3 * p2 * p2 + 4 * p1 * p3, 6 * p1_2 * p2, p1_2 * p1_2]]   # as compose_derivs
+
+        def compose(f, n):
+            return sum((bell[n][k] * f[k] for k in range(1, n + 1)), bell[n][0] * f[0])
+
+        outs = [ca.vertcat(compose(fx, n), compose(fy, n), 0.0) for n in range(5)]
+        outs[0] = outs[0] + centre
+        row = ca.Function("figure8", [phi, a, b, centre], outs)
+        return over_rows(row, m, [False, True, True, True]), [(m, 5), (), (), (3,)], [(m, 3)] * 5
+    return kernel(("figure8", m), build)

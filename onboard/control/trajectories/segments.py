@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import math
 
+import casadi as ca
 import numpy as np
 
-from onboard.control.trajectories.smoothstep import peak_factors, smoothstep
+from onboard.control.kernels import MAX_ROWS, Kernel, kernel, over_rows
+from onboard.control.trajectories.smoothstep import peak_factors, smoothstep, smoothstep_row_function
 from onboard.control.trajectories.template import FlatOutputs, Trajectory, as_times
 from onboard.errors import ConfigError
 
@@ -45,6 +47,20 @@ class Goto:
         self.duration_s = _positive("duration_s", duration_s)
 
     def sample(self, t_s) -> FlatOutputs:
+        """A CasADi kernel for up to MAX_ROWS times (onboard/control/kernels.py); the reference
+        form is :meth:`sample_numpy`."""
+        t = as_times(t_s)
+        m = t.shape[0]
+        if not 0 < m <= MAX_ROWS:
+            return self.sample_numpy(t)
+        pos, vel, acc, jerk, snap, yaw = _goto_kernel(self.degree, m)(
+            t, self.duration_s, self.start_enu_m, self.goal_enu_m - self.start_enu_m, self.yaw_start_rad,
+            self.yaw_delta_rad)
+        return FlatOutputs(t, pos.copy(), vel.copy(), acc.copy(), jerk.copy(), snap.copy(), yaw[:, 0].copy(),
+                           yaw[:, 1].copy(), yaw[:, 2].copy())
+
+    def sample_numpy(self, t_s) -> FlatOutputs:
+        """Reference form of :meth:`sample` (numpy)."""
         t = as_times(t_s)
         s = smoothstep(t / self.duration_s, self.degree)
         s *= (1.0 / self.duration_s) ** np.arange(5)[:, None]
@@ -53,6 +69,21 @@ class Goto:
         yaw = s[:3] * self.yaw_delta_rad
         yaw[0] += self.yaw_start_rad
         return FlatOutputs.from_derivatives(t, pos, yaw)
+
+
+def _goto_kernel(degree: int, m: int) -> Kernel:
+    """Goto.sample_numpy's arithmetic per time, over m times."""
+    def build():
+        t, duration, yaw0, dyaw = ca.SX.sym("t"), ca.SX.sym("duration"), ca.SX.sym("yaw0"), ca.SX.sym("dyaw")
+        start, delta = ca.SX.sym("start", 3), ca.SX.sym("delta", 3)
+        s = smoothstep_row_function(degree)(t / duration)
+        scale = 1.0 / duration
+        s = [s[0]] + [s[k] * scale ** k for k in range(1, 5)]        # d^k/dt^k = d^k/du^k / T^k
+        pos = [ca.vertcat(*(s[k] * delta[i] + (start[i] if k == 0 else 0.0) for i in range(3))) for k in range(5)]
+        yaw = ca.vertcat(s[0] * dyaw + yaw0, s[1] * dyaw, s[2] * dyaw)
+        row = ca.Function(f"goto{degree}", [t, duration, start, delta, yaw0, dyaw], pos + [yaw])
+        return over_rows(row, m, [False] + [True] * 5), [(m,), (), (3,), (3,), (), ()], [(m, 3)] * 5 + [(m, 3)]
+    return kernel(("goto", degree, m), build)
 
 
 class Hold(Goto):

@@ -8,8 +8,11 @@ from __future__ import annotations
 from functools import lru_cache
 from math import comb
 
+import casadi as ca
 import numpy as np
 from numpy.polynomial import polynomial as P
+
+from onboard.control.kernels import MAX_ROWS, Kernel, clip, kernel, over_rows
 
 
 @lru_cache(maxsize=None)
@@ -37,7 +40,37 @@ def _powers(u: np.ndarray, degree: int) -> np.ndarray:
 
 
 def smoothstep_all(u, degree: int = 7) -> np.ndarray:
-    """(6, M): s(u), its derivatives 1..4 (0 outside (0, 1)) and ∫₀ᵘ s, for u clipped to [0, 1]."""
+    """(6, M): s(u), its derivatives 1..4 (0 outside (0, 1)) and ∫₀ᵘ s, for u clipped to [0, 1].
+
+    A CasADi kernel for up to MAX_ROWS samples (onboard/control/kernels.py); the reference form
+    is :func:`smoothstep_all_numpy`."""
+    u = np.asarray(u, dtype=float)
+    if u.ndim != 1 or not 0 < u.shape[0] <= MAX_ROWS:
+        return smoothstep_all_numpy(u, degree)
+    (out,) = _smoothstep_kernel(degree, u.shape[0])(u)
+    return out.T.copy()
+
+
+def smoothstep_row_function(degree: int) -> ca.Function:
+    """u ↦ the 6 values of :func:`smoothstep_all_numpy` for one sample, as scalar SX."""
+    c = _coeffs(degree)
+    u = ca.SX.sym("u")
+    uc = clip(u, 0.0, 1.0)
+    powers = [uc ** k for k in range(degree + 2)]                # pow, as numpy's ** does
+    outside = ca.logic_or(u <= 0.0, u >= 1.0)                     # NaN is neither: it stays NaN
+    cols = [sum((powers[k] * c[k, d] for k in range(degree + 2) if c[k, d] != 0.0), ca.SX(0.0)) for d in range(6)]
+    cols[1:5] = [ca.if_else(outside, 0.0, col) for col in cols[1:5]]
+    return ca.Function(f"smoothstep{degree}", [u], [ca.vertcat(*cols)])
+
+
+def _smoothstep_kernel(degree: int, m: int) -> Kernel:
+    def build():
+        return over_rows(smoothstep_row_function(degree), m), [(m,)], [(m, 6)]
+    return kernel(("smoothstep", degree, m), build)
+
+
+def smoothstep_all_numpy(u, degree: int = 7) -> np.ndarray:
+    """Reference form of :func:`smoothstep_all` (numpy, any shape of ``u``)."""
     u = np.asarray(u, dtype=float)
     out = np.moveaxis(_powers(u, degree) @ _coeffs(degree), -1, 0)
     out[1:5, (u <= 0.0) | (u >= 1.0)] = 0.0
