@@ -86,17 +86,13 @@ class Figure8:
         return out
 
     def sample(self, t_s) -> FlatOutputs:
-        """A CasADi kernel for up to MAX_ROWS times (onboard/control/kernels.py); the reference
-        form is :meth:`sample_numpy`."""
+        """:meth:`sample_numpy` as a CasADi kernel (onboard/control/kernels.py) for up to MAX_ROWS times."""
         t = as_times(t_s)
-        m = t.shape[0]
-        if not 0 < m <= MAX_ROWS:
+        if not 0 < t.shape[0] <= MAX_ROWS:
             return self.sample_numpy(t)
-        phi = self.phase(t)
-        pos, vel, acc, jerk, snap = _figure8_kernel(m)(phi.T, self.amp_x_m, 0.5 * self.width_m, self.centre_enu_m)
-        zero = np.zeros(m)
-        return FlatOutputs(t, pos.copy(), vel.copy(), acc.copy(), jerk.copy(), snap.copy(), np.full(m, self.yaw_rad),
-                           zero, zero.copy())
+        derivs = _figure8_kernel(t.shape[0])(self.phase(t).T, self.amp_x_m, 0.5 * self.width_m, self.centre_enu_m)
+        still = np.zeros(t.shape[0])
+        return FlatOutputs(t, *(d.copy() for d in derivs), np.full(t.shape[0], self.yaw_rad), still, still.copy())
 
     def sample_numpy(self, t_s) -> FlatOutputs:
         """Reference form of :meth:`sample` (numpy)."""

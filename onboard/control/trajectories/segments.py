@@ -47,17 +47,15 @@ class Goto:
         self.duration_s = _positive("duration_s", duration_s)
 
     def sample(self, t_s) -> FlatOutputs:
-        """A CasADi kernel for up to MAX_ROWS times (onboard/control/kernels.py); the reference
-        form is :meth:`sample_numpy`."""
+        """The flat outputs at ``t_s``: a CasADi kernel (onboard/control/kernels.py) evaluates
+        :meth:`sample_numpy`'s arithmetic when there are 1 to MAX_ROWS times."""
         t = as_times(t_s)
-        m = t.shape[0]
-        if not 0 < m <= MAX_ROWS:
+        if t.shape[0] == 0 or t.shape[0] > MAX_ROWS:
             return self.sample_numpy(t)
-        pos, vel, acc, jerk, snap, yaw = _goto_kernel(self.degree, m)(
-            t, self.duration_s, self.start_enu_m, self.goal_enu_m - self.start_enu_m, self.yaw_start_rad,
-            self.yaw_delta_rad)
-        return FlatOutputs(t, pos.copy(), vel.copy(), acc.copy(), jerk.copy(), snap.copy(), yaw[:, 0].copy(),
-                           yaw[:, 1].copy(), yaw[:, 2].copy())
+        *pos, yaw = _goto_kernel(self.degree, t.shape[0])(t, self.duration_s, self.start_enu_m,
+                                                          self.goal_enu_m - self.start_enu_m, self.yaw_start_rad,
+                                                          self.yaw_delta_rad)
+        return FlatOutputs(t, *(p.copy() for p in pos), *(yaw[:, i].copy() for i in range(3)))
 
     def sample_numpy(self, t_s) -> FlatOutputs:
         """Reference form of :meth:`sample` (numpy)."""
