@@ -287,7 +287,9 @@ def test_that_goto_sampling_equals_its_numpy_form_before_during_and_after(seed, 
 @given(seed=st.integers(0, 2**32 - 1), m=st.sampled_from([1, 21]))
 def test_that_figure8_sampling_equals_its_numpy_form_in_ramps_and_cruise(seed, m):
     rng = np.random.default_rng(seed)
-    f8 = Figure8(v_max_m_s=rng.uniform(0.5, 3.0), length_m=rng.uniform(2, 6), centre_xy_m=rng.normal(0, 2, 2),
-                 height_m=rng.uniform(0.5, 3), yaw_rad=rng.uniform(-3, 3), ramp_s=rng.uniform(0.5, 2.0))
+    v, length = rng.uniform(0.5, 3.0), rng.uniform(2, 6)
+    ramp_max = np.pi * np.hypot(length / 2, length / 2) / v          # the ramps within a quarter loop
+    f8 = Figure8(v_max_m_s=v, length_m=length, centre_xy_m=rng.normal(0, 2, 2), height_m=rng.uniform(0.5, 3),
+                 yaw_rad=rng.uniform(-3, 3), ramp_s=rng.uniform(0.2, 0.95) * ramp_max)
     t = rng.uniform(-1.0, f8.duration_s + 1.0) + np.arange(m) * 0.05
     assert_same_flat_outputs(f8.sample(t), f8.sample_numpy(t))
