@@ -297,9 +297,13 @@ class RealisticPlant(GroundContact):
             "kd_f": a.rotor_drag_k_d_kg_rad, "kz_f": a.induced_inflow_k_z_kg_rad,
             "cd_f": tuple(a.frame_drag_c_d_n_s2_m2),
             "J": inertia.tolist(), "Jinv": inv.tolist(), "dJ": (dj * size_rate_m_s).tolist(),
-            "rotor_aero_off": not (a.ground_effect or a.translational_lift_k_h_kg_m or a.rotor_drag_k_d_kg_rad
-                                   or a.induced_inflow_k_z_kg_rad or a.flapping_k_flap_kg_m_rad),
+            "unit_wrench": None,
         }
+        if not (a.ground_effect or a.translational_lift_k_h_kg_m or a.rotor_drag_k_d_kg_rad
+                or a.induced_inflow_k_z_kg_rad or a.flapping_k_flap_kg_m_rad):
+            # (6, 4): [force; torque] (body FLU) per newton of each rotor's thrust, as _xdot_fast sums them
+            axes = self.truth.thrust_axes
+            out["unit_wrench"] = np.vstack([axes.T, (np.cross(arms, axes) + (self._spin * r.kappa_m)[:, None] * axes).T])
         self._size_cache = (key, out)
         return out
 
@@ -310,13 +314,8 @@ class RealisticPlant(GroundContact):
         c["t0"], c["om"] = t0, omega_rotor
         c["f_ext"] = tuple(self.f_ext_enu_n.tolist())
         c["rotors"] = list(zip(c["arms_f"], c["axes_f"], t0.tolist(), omega_rotor.tolist(), c["yaw_f"]))
-        c["held"] = None
-        if c["rotor_aero_off"]:   # the rotors' wrench does not depend on the state: sum it once per step
-            f_each = t0[:, None] * c["axes"]
-            ax_, ay_, az_ = c["arms_cols"]
-            fx, fy, fz = f_each[:, 0], f_each[:, 1], f_each[:, 2]
-            torque = np.array([ay_ @ fz - az_ @ fy, az_ @ fx - ax_ @ fz, ax_ @ fy - ay_ @ fx]) + (c["yaw"] * t0) @ c["axes"]
-            c["held"] = (*f_each.sum(axis=0).tolist(), *torque.tolist())
+        # no rotor aerodynamics: the rotors' wrench does not depend on the state, sum it once per step
+        c["held"] = (c["unit_wrench"] @ t0).tolist() if c["unit_wrench"] is not None else None
         return c
 
     @staticmethod
