@@ -261,9 +261,10 @@ class RealisticPlant(GroundContact):
 
     # ------------------------------------------------------------------- dynamics
     def _size_constants(self, size_m: float, size_rate_m_s: float) -> dict:
-        """The size-dependent constants of a step, cached while the size (to 10 µm, 3e-5 of the
-        ring: far below any mass-property error) and the payload stay; the rate term is redone each step."""
-        key = (round(size_m, 5), id(self.payload), self.payload is None)
+        """The size-dependent constants of a step, cached while the size (to 0.1 mm: inertia
+        changes by < 0.05 %, far below any mass-property error; the servo dithers by more than
+        10 µm between steps) and the payload stay; the rate term is redone each step."""
+        key = (round(size_m, 4), id(self.payload), self.payload is None)
         cached = getattr(self, "_size_cache", None)
         if cached is not None and cached[0] == key:
             out = cached[1]

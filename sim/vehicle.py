@@ -177,16 +177,27 @@ class SimVehicle(StartedInContext):
 
     def _sim_time_at(self, t_autopilot_s: float) -> float:
         """Sim time of an instant of the autopilot's clock (they drift apart when the host is slow)."""
-        i = self._clock_i
-        wall = np.roll(self._clock_map[0], -i)
-        sim = np.roll(self._clock_map[1], -i)
-        ok = np.isfinite(wall)
-        if not ok.any():
+        # Walk back from the newest entry (a vision stamp is tens of ms old: a few dozen steps).
+        wall, sim = self._clock_map
+        size = wall.size
+        newest = (self._clock_i - 1) % size
+        w1 = wall[newest]
+        if not math.isfinite(w1):
             return self._now_s
-        wall, sim = wall[ok], sim[ok]
-        if t_autopilot_s >= wall[-1]:
-            return sim[-1] + (t_autopilot_s - wall[-1])
-        return float(np.interp(t_autopilot_s, wall, sim, left=sim[0] - (wall[0] - t_autopilot_s)))
+        if t_autopilot_s >= w1:
+            return float(sim[newest] + (t_autopilot_s - w1))
+        j = newest
+        for _ in range(size - 1):
+            k = (j - 1) % size
+            w0 = wall[k]
+            if not math.isfinite(w0):            # older than the recording: extrapolate from the oldest
+                return float(sim[j] - (wall[j] - t_autopilot_s))
+            if w0 <= t_autopilot_s:
+                w_hi = wall[j]
+                frac = (t_autopilot_s - w0) / (w_hi - w0) if w_hi > w0 else 0.0
+                return float(sim[k] + frac * (sim[j] - sim[k]))
+            j = k
+        return float(sim[j] - (wall[j] - t_autopilot_s))
 
     def _on_vision(self, sample) -> bool:
         import dataclasses
