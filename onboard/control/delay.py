@@ -44,7 +44,7 @@ import casadi as ca
 import numpy as np
 
 from onboard.control.base import ControllerStatus, ControlOutput, ReferenceWindow
-from onboard.control.kernels import Kernel, kernel
+from onboard.control.kernels import MAX_ROWS, Kernel, kernel
 from onboard.model import VehicleModel, layout
 from onboard.model.dynamics import rk4_variable_step_function
 
@@ -212,13 +212,14 @@ def shift_reference(ref: ReferenceWindow, delta_s: float) -> ReferenceWindow:
     """The reference window ``delta_s`` later, ``delta_s`` clipped to [0, ref.dt_s]: position,
     velocity and acceleration by cubic Hermite interpolation between rows (each with its
     derivative), the rest linearly (yaw along the shorter arc between rows, quaternions
-    renormalised); the last row held. A CasADi kernel (onboard/control/kernels.py); the reference form is :func:`shift_reference_numpy`."""
+    renormalised); the last row held. A CasADi kernel (onboard/control/kernels.py); the
+    reference form is :func:`shift_reference_numpy`."""
     h = ref.dt_s
     a = min(max(delta_s / h, 0.0), 1.0) if h > 0 else 0.0
     if a == 0.0:
         return ref
     m = ref.pos_enu_m.shape[0]
-    if m < 2:
+    if not 2 <= m <= MAX_ROWS:
         return shift_reference_numpy(ref, delta_s)
     h00, h10, h01, h11 = 2 * a**3 - 3 * a**2 + 1, a**3 - 2 * a**2 + a, -2 * a**3 + 3 * a**2, a**3 - a**2
     pos, vel, acc, jerk, yaw, quat, rate, thrusts, size = _shift_kernel(m)(

@@ -21,7 +21,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from onboard.control.kernels import Kernel, clip, kernel, over_rows
+from onboard.control.kernels import MAX_ROWS, Kernel, clip, kernel, over_rows
 from onboard.control.trajectories.flatness import (
     allocation_matrices,
     allocation_rows_sx,
@@ -185,7 +185,7 @@ def correct_reference(params: np.ndarray, quat_ref: np.ndarray, u_ref: np.ndarra
     """
     n = u_ref.shape[0]
     m = params.shape[0]
-    if quat_ref.shape != (m, 4) or u_ref.shape != (m - 1, 4) or params.shape[1] != layout.N_PARAMS:
+    if quat_ref.shape != (m, 4) or u_ref.shape != (m - 1, 4) or params.shape[1] != layout.N_PARAMS or m > MAX_ROWS:
         return correct_reference_numpy(params, quat_ref, u_ref, force_enu_n, torque_flu_nm, spin_ccw,
                                        thrust_min_n, thrust_max_n)     # numpy says what does not fit
     k = _correct_kernel(m)

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from onboard.control.kernels import Kernel, clip, kernel, over_rows
+from onboard.control.kernels import MAX_ROWS, Kernel, clip, kernel, over_rows
 from onboard.control.trajectories.template import FlatOutputs
 from onboard.model import layout
 from onboard.model.vehicle import GRAVITY_M_S2
@@ -244,7 +244,7 @@ def flat_state(flat: FlatOutputs, params: np.ndarray, use_drag: bool = True) -> 
 
     The math of :func:`flat_state_numpy` (the module docstring), evaluated as a CasADi kernel."""
     m = params.shape[0]
-    if flat.yaw_rad.shape != (m,) or params.shape != (m, layout.N_PARAMS):
+    if flat.yaw_rad.shape != (m,) or params.shape != (m, layout.N_PARAMS) or not 0 < m <= MAX_ROWS:
         return flat_state_numpy(flat, params, use_drag)          # numpy says what does not fit
     rot, quat, rate, ang_acc, thrust, torque, trace = _flat_kernel(m)(
         params, flat.vel_enu_m_s, flat.acc_enu_m_s2, flat.jerk_enu_m_s3, flat.snap_enu_m_s4, flat.yaw_rad,
@@ -278,9 +278,8 @@ def solve_allocation_sx(p, spin, wrench) -> list:
     rows = allocation_rows_sx(p, spin)
     e = [[row[k] - row[0] for k in (1, 2, 3)] for row in rows]   # Σ_{k≥1} (h_k − h_0) t_k = τ − h_0 T
     rhs = [wrench[i + 1] - rows[i][0] * wrench[0] for i in range(3)]
-    cof = [[e[1][1] * e[2][2] - e[1][2] * e[2][1], e[0][2] * e[2][1] - e[0][1] * e[2][2], e[0][1] * e[1][2] - e[0][2] * e[1][1]],
-           [e[1][2] * e[2][0] - e[1][0] * e[2][2], e[0][0] * e[2][2] - e[0][2] * e[2][0], e[0][2] * e[1][0] - e[0][0] * e[1][2]],
-           [e[1][0] * e[2][1] - e[1][1] * e[2][0], e[0][1] * e[2][0] - e[0][0] * e[2][1], e[0][0] * e[1][1] - e[0][1] * e[1][0]]]
+    cof = [[e[(j + 1) % 3][(i + 1) % 3] * e[(j + 2) % 3][(i + 2) % 3]
+            - e[(j + 1) % 3][(i + 2) % 3] * e[(j + 2) % 3][(i + 1) % 3] for j in range(3)] for i in range(3)]  # adj(e)
     det = e[0][0] * cof[0][0] + e[0][1] * cof[1][0] + e[0][2] * cof[2][0]
     t = [(cof[i][0] * rhs[0] + cof[i][1] * rhs[1] + cof[i][2] * rhs[2]) / det for i in range(3)]
     return [wrench[0] - t[0] - t[1] - t[2]] + t
@@ -298,6 +297,8 @@ def rotor_thrusts(params: np.ndarray, thrust_n: np.ndarray, torque_flu_nm: np.nd
     """(M, 4) exact allocation inverse per stage, clipped to the motor limits (a CasADi kernel;
     the reference form is :func:`rotor_thrusts_numpy`)."""
     m = params.shape[0]
+    if not 0 < m <= MAX_ROWS or params.shape[1] != layout.N_PARAMS:
+        return rotor_thrusts_numpy(params, thrust_n, torque_flu_nm, spin_signs, thrust_min_n, thrust_max_n)
     k = _thrusts_kernel(m)
     wrench = k.inputs[1]
     wrench[:, 0] = thrust_n
