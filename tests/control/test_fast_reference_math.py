@@ -19,7 +19,7 @@ from onboard.control.nmpc.disturbance import (
     filter_step,
     filter_step_numpy,
 )
-from onboard.control.trajectories import Figure8, FlatState, Goto, PeriodicMorph, ReferenceBuilder
+from onboard.control.trajectories import Figure8, FlatState, Goto, Hold, PeriodicMorph, ReferenceBuilder
 from onboard.control.trajectories.flatness import flat_state, flat_state_numpy, rotor_thrusts, rotor_thrusts_numpy
 from onboard.control.trajectories.smoothstep import smoothstep_all, smoothstep_all_numpy
 from onboard.control.trajectories.template import FlatOutputs
@@ -274,11 +274,16 @@ def test_that_smoothstep_equals_its_numpy_form_inside_and_outside_zero_one(seed,
 
 
 @SETTINGS
-@given(seed=st.integers(0, 2**32 - 1), m=st.sampled_from([1, 21]), degree=st.sampled_from([5, 7]))
-def test_that_goto_sampling_equals_its_numpy_form_before_during_and_after(seed, m, degree):
+@given(seed=st.integers(0, 2**32 - 1), m=st.sampled_from([1, 21]), degree=st.sampled_from([5, 7]),
+       hold=st.booleans())
+def test_that_goto_and_hold_sampling_equal_their_numpy_form_before_during_and_after(seed, m, degree, hold):
     rng = np.random.default_rng(seed)
-    goto = Goto(rng.normal(0, 2, 3), rng.normal(0, 2, 3), v_max_m_s=rng.uniform(0.3, 3.0),
-                yaw_start_rad=rng.uniform(-4, 4), yaw_goal_rad=rng.uniform(-4, 4), degree=degree)
+    start = rng.normal(0, 2, 3)
+    if hold:
+        goto = Hold(start, rng.uniform(0.5, 5.0), yaw_rad=rng.uniform(-4, 4))
+    else:
+        goto = Goto(start, rng.normal(0, 2, 3), v_max_m_s=rng.uniform(0.3, 3.0),
+                    yaw_start_rad=rng.uniform(-4, 4), yaw_goal_rad=rng.uniform(-4, 4), degree=degree)
     t = rng.uniform(-1.0, goto.duration_s + 1.0) + np.arange(m) * 0.05
     assert_same_flat_outputs(goto.sample(t), goto.sample_numpy(t))
 

@@ -52,9 +52,11 @@ class Goto:
         t = as_times(t_s)
         if t.shape[0] == 0 or t.shape[0] > MAX_ROWS:
             return self.sample_numpy(t)
-        *pos, yaw = _goto_kernel(self.degree, t.shape[0])(t, self.duration_s, self.start_enu_m,
-                                                          self.goal_enu_m - self.start_enu_m, self.yaw_start_rad,
-                                                          self.yaw_delta_rad)
+        delta = self.goal_enu_m - self.start_enu_m
+        if self.yaw_delta_rad == 0.0 and not delta.any() and np.isfinite(t).all():
+            return _still(t, self.start_enu_m, self.yaw_start_rad)     # a hold: the same numbers, no arithmetic
+        *pos, yaw = _goto_kernel(self.degree, t.shape[0])(t, self.duration_s, self.start_enu_m, delta,
+                                                          self.yaw_start_rad, self.yaw_delta_rad)
         return FlatOutputs(t, *(p.copy() for p in pos), *(yaw[:, i].copy() for i in range(3)))
 
     def sample_numpy(self, t_s) -> FlatOutputs:
@@ -67,6 +69,17 @@ class Goto:
         yaw = s[:3] * self.yaw_delta_rad
         yaw[0] += self.yaw_start_rad
         return FlatOutputs.from_derivatives(t, pos, yaw)
+
+
+def _still(t: np.ndarray, pos_enu_m: np.ndarray, yaw_rad: float) -> FlatOutputs:
+    """Flat outputs of standing still at ``pos_enu_m`` (what the smoothstep gives for a zero move)."""
+    m = t.shape[0]
+    pos = np.empty((m, 3))
+    pos[:] = pos_enu_m
+    yaw = np.empty(m)
+    yaw[:] = yaw_rad
+    return FlatOutputs(t, pos, np.zeros((m, 3)), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros((m, 3)), yaw,
+                       np.zeros(m), np.zeros(m))
 
 
 def _goto_kernel(degree: int, m: int) -> Kernel:
