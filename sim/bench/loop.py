@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import threading
 import time
@@ -35,6 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fifo", type=int, default=None, metavar="PRIORITY",
                    help="SCHED_FIFO with this priority (1-99) where permitted")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of a table")
+    p.add_argument("--reference-math", action="store_true",
+                   help="instead of the loop: time each fast form of the per-step reference math against "
+                        "its numpy reference form on 21 rows (thread CPU time, alternated rounds)")
 
 
 class _Status:
@@ -171,7 +175,77 @@ def measure(args) -> dict:
     }
 
 
+def reference_math(rounds: int = 25, calls: int = 40) -> dict:
+    """µs per call of each fast form and its numpy reference form, on the inputs of one step
+    (figure-8 at 2 m/s with periodic morphing, an estimate of 0.6 N / 0.02 N·m, a 4 ms shift).
+    The minimum over ``rounds`` alternated rounds of ``calls`` calls, in thread CPU time (time
+    the thread was off the CPU on a shared machine does not count)."""
+    from onboard.control import delay
+    from onboard.control.nmpc import disturbance as dob
+    from onboard.control.trajectories import Figure8, Goto, Hold, PeriodicMorph, ReferenceBuilder, flatness
+    from onboard.control.trajectories.smoothstep import smoothstep_all, smoothstep_all_numpy
+    from onboard.model import VehicleModel
+    from onboard.model.allocation import spin_signs
+
+    model = VehicleModel.default()
+    rb = ReferenceBuilder(model, Figure8(v_max_m_s=2.0), PeriodicMorph())
+    t = 5.3 + np.arange(rb.horizon + 1) * rb.dt_s
+    flat = rb.trajectory.sample(t)
+    window, params = rb.build(5.3, 0.35)
+    st = flatness.flat_state_numpy(flat, params)
+    spin, lim = spin_signs(model.spin_ccw), (model.config.rotor.thrust_min_n, model.config.rotor.thrust_max_n)
+    f, tq = np.array([0.3, -0.2, 0.5]), np.array([0.01, -0.02, 0.003])
+    pe = dob.add_estimate(params, f, tq)
+    goto, hold = Goto([0, 0, 1], [2, 1, 1.5], yaw_goal_rad=1.0), Hold([0, 0, 1], 5.0, 0.3)
+    x = window.state_ref()[0]
+    pred = x + 1e-3
+    filt = (params[0], x, pred, 0.01, 0.05, 0.05, 5.0, 0.3)
+    filt_lists = [a.tolist() if isinstance(a, np.ndarray) else a for a in filt]
+    cases = {
+        "flat_state": (lambda: flatness.flat_state(flat, params), lambda: flatness.flat_state_numpy(flat, params)),
+        "rotor_thrusts": (lambda: flatness.rotor_thrusts(params, st.thrust_n, st.torque_flu_nm, spin, *lim),
+                          lambda: flatness.rotor_thrusts_numpy(params, st.thrust_n, st.torque_flu_nm, spin, *lim)),
+        "smoothstep_all": (lambda: smoothstep_all(t / 10.0), lambda: smoothstep_all_numpy(t / 10.0)),
+        "Figure8.sample": (lambda: rb.trajectory.sample(t), lambda: rb.trajectory.sample_numpy(t)),
+        "Goto.sample": (lambda: goto.sample(t - 4.0), lambda: goto.sample_numpy(t - 4.0)),
+        "Hold.sample": (lambda: hold.sample(t - 4.0), lambda: hold.sample_numpy(t - 4.0)),
+        "correct_reference": (
+            lambda: dob.correct_reference(pe, window.quat_wxyz, window.thrusts_n[:-1], f, tq, model.spin_ccw, *lim),
+            lambda: dob.correct_reference_numpy(pe, window.quat_wxyz, window.thrusts_n[:-1], f, tq, model.spin_ccw,
+                                                *lim)),
+        "shift_reference": (lambda: delay.shift_reference(window, 0.004),
+                            lambda: delay.shift_reference_numpy(window, 0.004)),
+        "observer filter_step": (lambda: dob.filter_step(f.tolist(), tq.tolist(), *filt_lists),
+                                 lambda: dob.filter_step_numpy(f, tq, *filt)),
+    }
+    out = {}
+    for name, (fast, ref) in cases.items():
+        fast(), ref()
+        best = {"fast": math.inf, "numpy": math.inf}
+        for _ in range(rounds):
+            for key, fn in (("fast", fast), ("numpy", ref)):
+                t0 = time.thread_time()
+                for _ in range(calls):
+                    fn()
+                best[key] = min(best[key], (time.thread_time() - t0) / calls * 1e6)
+        out[name] = {"fast_us": round(best["fast"], 1), "numpy_us": round(best["numpy"], 1),
+                     "speedup": round(best["numpy"] / best["fast"], 2)}
+    return {"bench": "loop --reference-math", "rows": rb.horizon + 1, "functions": out,
+            "machine": {"cpus": os.cpu_count(), "loadavg_1min": round(os.getloadavg()[0], 2)}}
+
+
 def run(args) -> int:
+    if args.reference_math:
+        result = reference_math()
+        if args.json:
+            print(json.dumps(result, indent=2))
+            return 0
+        rows = [[name, f"{d['fast_us']:.1f}", f"{d['numpy_us']:.1f}", f"{d['speedup']:.2f}x"]
+                for name, d in result["functions"].items()]
+        print_table(["function", "fast µs", "numpy µs", "speedup"], rows,
+                    title=f"per-step reference math on {result['rows']} rows (machine load "
+                          f"{result['machine']['loadavg_1min']} on {result['machine']['cpus']} CPUs)")
+        return 0
     result = measure(args)
     out = results_dir() / "bench_loop.json"
     write_json(out, result)
