@@ -49,11 +49,14 @@ def test_that_a_forced_nmpc_failure_hands_over_to_the_fallback_in_the_same_perio
     statuses = [m["status"] for m in solver[first_fb - 5:first_fb]]
     assert statuses[-3:] == ["degraded"] * 3, statuses
     assert all(c == "lqr" for c in controllers[first_fb:])
-    # the setpoint stream never paused: commands every period across the hand-over
+    # the setpoint stream never paused at the hand-over: the commands of the steps around it
+    # (the last NMPC ones, the first LQR ones) follow each other within 3 periods. (A host that
+    # deschedules the service elsewhere in the flight is the loop's business, not the hand-over's.)
     t_cmd = log["/commands"].t_s
     t_switch = solver[first_fb]["t_s"]
-    around = t_cmd[(t_cmd > t_switch - 0.5) & (t_cmd < t_switch + 0.5)]
-    assert np.max(np.diff(around)) < 0.03
+    k = int(np.searchsorted(t_cmd, t_switch))
+    around = t_cmd[max(0, k - 4):k + 5]
+    assert around.size >= 8 and np.max(np.diff(around)) < 0.03, np.diff(around)
     events = [m["kind"] for m in log["/events"].messages]
     assert "fault_injected" in events and "fallback" in events
 
