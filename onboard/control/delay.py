@@ -44,7 +44,7 @@ import casadi as ca
 import numpy as np
 
 from onboard.control.base import ControllerStatus, ControlOutput, ReferenceWindow
-from onboard.control.kernels import MAX_ROWS, Kernel, kernel
+from onboard.control.kernels import MAX_ROWS, Kernel, kernel, on_warm_up
 from onboard.model import VehicleModel, layout
 from onboard.model.dynamics import rk4_variable_step_function
 
@@ -259,6 +259,9 @@ def _shift_kernel(m: int) -> Kernel:
         shapes = [(m, c) if c > 1 else (m,) for c in widths]
         return fn, shapes + [()] * 5, shapes
     return kernel(("shift_reference", m), build)
+
+
+on_warm_up(_shift_kernel)
 
 
 def shift_reference_numpy(ref: ReferenceWindow, delta_s: float) -> ReferenceWindow:

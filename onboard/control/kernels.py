@@ -30,6 +30,7 @@ MAX_ROWS = 64      # larger arrays take the numpy forms (a kernel's code grows w
 _FUNCTIONS: dict[tuple, ca.Function] = {}
 _FUNCTIONS_LOCK = threading.Lock()
 _LOCAL = threading.local()
+_WARM_UPS: list[Callable[[int], object]] = []     # the modules' kernel getters, for warm_up()
 
 
 class Kernel:
@@ -74,6 +75,26 @@ def kernel(key: tuple, build: Callable[[], tuple[ca.Function, list, list]]) -> K
                 spec = _FUNCTIONS[key] = build()
         k = cache[key] = Kernel(*spec)
     return k
+
+
+def on_warm_up(getter: Callable[[int], object]) -> None:
+    """Register a module's kernel getters (called with the number of rows) for :func:`warm_up`."""
+    _WARM_UPS.append(getter)
+
+
+def warm_up(rows: int) -> None:
+    """Build every registered kernel for ``rows`` rows now: a kernel's first use costs 15-120 ms
+    (building its Function), which must not fall inside a control step (the onboard loop and the
+    reference builder call this when they are made; later calls cost microseconds)."""
+    if 0 < rows <= MAX_ROWS:
+        for getter in list(_WARM_UPS):
+            getter(rows)
+
+
+def built() -> set[tuple]:
+    """The keys of the kernels whose Function is built in this process."""
+    with _FUNCTIONS_LOCK:
+        return set(_FUNCTIONS)
 
 
 def over_rows(stage: ca.Function, m: int, shared: Sequence[bool] = ()) -> ca.Function:

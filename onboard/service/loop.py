@@ -36,6 +36,7 @@ import numpy as np
 
 from onboard.control.base import ControllerStatus, ControlOutput
 from onboard.control.delay import DelayCompensatedController, DelayCompensator
+from onboard.control.kernels import warm_up
 from onboard.model import VehicleModel
 from onboard.model.allocation import thrust_to_motor_command
 from onboard.service.outbox import Outbox
@@ -256,6 +257,8 @@ class ControlLoop:
         on = config.delay_compensation
         self.controller = DelayCompensatedController(stack.controller, self.compensator, enabled=on)
         self.fallback = DelayCompensatedController(stack.fallback, self.compensator, enabled=on)
+        # the reference-math kernels built now: a first use costs 15-120 ms, never inside a step
+        warm_up(getattr(stack.stage_params, "horizon_steps", 20) + 1)
         self.phase = FlightPhase.IDLE
         self.stats = LoopStats(keep=config.stats_keep)
         self.active_controller = self.controller.name

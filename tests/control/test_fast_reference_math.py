@@ -19,7 +19,7 @@ from onboard.control.nmpc.disturbance import (
     filter_step,
     filter_step_numpy,
 )
-from onboard.control.trajectories import Figure8, FlatState, Goto, Hold, PeriodicMorph, ReferenceBuilder
+from onboard.control.trajectories import ConstantSize, Figure8, FlatState, Goto, Hold, PeriodicMorph, ReferenceBuilder
 from onboard.control.trajectories.flatness import flat_state, flat_state_numpy, rotor_thrusts, rotor_thrusts_numpy
 from onboard.control.trajectories.smoothstep import smoothstep_all, smoothstep_all_numpy
 from onboard.control.trajectories.template import FlatOutputs
@@ -298,3 +298,15 @@ def test_that_figure8_sampling_equals_its_numpy_form_in_ramps_and_cruise(seed, m
                  yaw_rad=rng.uniform(-3, 3), ramp_s=rng.uniform(0.2, 0.95) * ramp_max)
     t = rng.uniform(-1.0, f8.duration_s + 1.0) + np.arange(m) * 0.05
     assert_same_flat_outputs(f8.sample(t), f8.sample_numpy(t))
+
+
+def test_that_making_a_reference_builder_builds_the_kernels_the_loop_will_use():
+    from onboard.control import kernels
+
+    rows = 30                                    # a horizon no other test uses (they use up to 21 rows)
+    assert not any(key[-1] == rows for key in kernels.built())
+    ReferenceBuilder(MODEL, Hold([0, 0, 1], 1.0), ConstantSize(), horizon=rows - 1)
+    expected = {("flat_state", rows), ("rotor_thrusts", rows), ("figure8", rows), ("goto", 5, rows),
+                ("goto", 7, rows), ("correct_reference", rows), ("shift_reference", rows)}
+    expected |= {("smoothstep", 7, k) for k in range(1, rows + 1)}
+    assert expected <= kernels.built()     # none is left to build (15-120 ms) in the first control steps

@@ -21,7 +21,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from onboard.control.kernels import MAX_ROWS, Kernel, clip, kernel, over_rows
+from onboard.control.kernels import MAX_ROWS, Kernel, clip, kernel, on_warm_up, over_rows
 from onboard.control.trajectories.flatness import (
     allocation_matrices,
     allocation_rows_sx,
@@ -228,6 +228,9 @@ def _correct_kernel(m: int) -> Kernel:
         fn = over_rows(_correct_stage_function(), m, [False] * 3 + [True] * 5)
         return fn, [(m, layout.N_PARAMS), (m, 4), (m, 4), (3,), (3,), (4,), (), ()], [(m, 4), (m, 4)]
     return kernel(("correct_reference", m), build)
+
+
+on_warm_up(_correct_kernel)
 
 
 def correct_reference_numpy(params: np.ndarray, quat_ref: np.ndarray, u_ref: np.ndarray, force_enu_n: np.ndarray,

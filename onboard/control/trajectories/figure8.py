@@ -15,7 +15,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from onboard.control.kernels import MAX_ROWS, Kernel, kernel, over_rows
+from onboard.control.kernels import MAX_ROWS, Kernel, kernel, on_warm_up, over_rows
 from onboard.control.trajectories.smoothstep import smoothstep_all
 from onboard.control.trajectories.template import FlatOutputs, as_times
 from onboard.errors import ConfigError
@@ -132,3 +132,6 @@ def _figure8_kernel(m: int) -> Kernel:
         row = ca.Function("figure8", [phi, a, b, centre], outs)
         return over_rows(row, m, [False, True, True, True]), [(m, 5), (), (), (3,)], [(m, 3)] * 5
     return kernel(("figure8", m), build)
+
+
+on_warm_up(_figure8_kernel)

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from onboard.control.kernels import MAX_ROWS, Kernel, clip, kernel, over_rows
+from onboard.control.kernels import MAX_ROWS, Kernel, clip, kernel, on_warm_up, over_rows
 from onboard.control.trajectories.template import FlatOutputs
 from onboard.model import layout
 from onboard.model.vehicle import GRAVITY_M_S2
@@ -290,6 +290,9 @@ def _thrusts_kernel(m: int) -> Kernel:
         fn = over_rows(_stage_thrusts_function(), m, [False, False, True, True, True])
         return fn, [(m, layout.N_PARAMS), (m, 4), (4,), (), ()], [(m, 4)]
     return kernel(("rotor_thrusts", m), build)
+
+
+on_warm_up(lambda m: (_flat_kernel(m), _thrusts_kernel(m)))
 
 
 def rotor_thrusts(params: np.ndarray, thrust_n: np.ndarray, torque_flu_nm: np.ndarray,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from onboard.control.base import ReferenceWindow
+from onboard.control.kernels import warm_up
 from onboard.control.trajectories.flatness import flat_state, rotor_thrusts
 from onboard.control.trajectories.size_profiles import SizeProfile
 from onboard.control.trajectories.template import Trajectory
@@ -37,6 +38,7 @@ class ReferenceBuilder:
         self.f_ext_enu_n = np.zeros(3)
         self.tau_ext_flu_nm = np.zeros(3)
         self.set_payload(payload)
+        warm_up(self.horizon + 1)         # the kernels built now, not in the first control step
 
     def set_payload(self, payload: Payload | None) -> None:
         """Grasp or release: new mass properties from the next window on."""

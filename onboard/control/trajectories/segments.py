@@ -7,7 +7,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from onboard.control.kernels import MAX_ROWS, Kernel, kernel, over_rows
+from onboard.control.kernels import MAX_ROWS, Kernel, kernel, on_warm_up, over_rows
 from onboard.control.trajectories.smoothstep import peak_factors, smoothstep, smoothstep_row_function
 from onboard.control.trajectories.template import FlatOutputs, Trajectory, as_times
 from onboard.errors import ConfigError
@@ -95,6 +95,9 @@ def _goto_kernel(degree: int, m: int) -> Kernel:
         row = ca.Function(f"goto{degree}", [t, duration, start, delta, yaw0, dyaw], pos + [yaw])
         return over_rows(row, m, [False] + [True] * 5), [(m,), (), (3,), (3,), (), ()], [(m, 3)] * 5 + [(m, 3)]
     return kernel(("goto", degree, m), build)
+
+
+on_warm_up(lambda m: [_goto_kernel(degree, m) for degree in (5, 7)])
 
 
 class Hold(Goto):

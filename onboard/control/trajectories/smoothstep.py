@@ -12,7 +12,7 @@ import casadi as ca
 import numpy as np
 from numpy.polynomial import polynomial as P
 
-from onboard.control.kernels import MAX_ROWS, Kernel, clip, kernel, over_rows
+from onboard.control.kernels import MAX_ROWS, Kernel, clip, kernel, on_warm_up, over_rows
 
 
 @lru_cache(maxsize=None)
@@ -67,6 +67,9 @@ def _smoothstep_kernel(degree: int, m: int) -> Kernel:
     def build():
         return over_rows(smoothstep_row_function(degree), m), [(m,)], [(m, 6)]
     return kernel(("smoothstep", degree, m), build)
+
+
+on_warm_up(lambda m: [_smoothstep_kernel(7, k) for k in range(1, m + 1)])   # the figure-8 ramps take subsets
 
 
 def smoothstep_all_numpy(u, degree: int = 7) -> np.ndarray:
