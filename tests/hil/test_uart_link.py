@@ -38,7 +38,7 @@ def test_that_the_service_flies_the_builtin_sequence_over_a_921600_baud_serial_l
     tx, rx = np.array(loads).T
     print(f"921600 baud: load autopilot->onboard median {np.median(tx):.1f} % (max {tx.max():.1f}), "
           f"onboard->autopilot median {np.median(rx):.1f} %; TX latency {uart['tx_latency_ms']}")
-    # the default streams (100 Hz ODOMETRY, position, attitude; 50 Hz IMU; status) fit with room.
+    # the streams (ODOMETRY asked at 100 Hz, position 30, attitude 50, IMU 50 Hz, status) fit with room.
     # Onboard -> autopilot: the 100 Hz mocap forwarded as ODOMETRY (244 B: 26.5 % at 921600 baud)
     # plus the 100 Hz commands (53 B: 5.8 %) = 32 %; measured median 30.3 %.
     assert 20.0 < np.median(tx) < 70.0 and 15.0 < np.median(rx) < 45.0
@@ -63,7 +63,8 @@ def test_that_the_service_flies_the_builtin_sequence_over_a_921600_baud_serial_l
 def test_that_the_shaped_pty_paces_bytes_at_baud_over_10_and_drops_whole_messages_when_full(baud):
     """In-process: 2 s of sim time at the default onboard streams with a reader that keeps up.
     At 57 600 baud the streams (~37 kB/s) cannot fit: the line runs full and the bounded TX buffer
-    drops whole messages; at 921 600 everything goes through at ~41 % load."""
+    drops whole messages; at 921 600 everything goes through at ~35 % load (ODOMETRY 100 Hz as the
+    service asks, LOCAL_POSITION_NED 30 Hz, ATTITUDE_QUATERNION 50 Hz, HIGHRES_IMU 50 Hz, status)."""
     import os
 
     import msgspec
@@ -73,9 +74,12 @@ def test_that_the_shaped_pty_paces_bytes_at_baud_over_10_and_drops_whole_message
     from sim.vehicle import SimVehicle
 
     cfg = load_config(None)
+    # the streams the service runs with: PX4's companion-link defaults, ODOMETRY asked at 100 Hz
+    streams = {**cfg.mavlink.onboard_streams, "ODOMETRY": 100.0}
     cfg = msgspec.structs.replace(cfg, sim=msgspec.structs.replace(cfg.sim, servo_board="none"),
                                   estimate=msgspec.structs.replace(cfg.estimate, source="truth"),
-                                  mavlink=msgspec.structs.replace(cfg.mavlink, onboard_serial_baud=baud))
+                                  mavlink=msgspec.structs.replace(cfg.mavlink, onboard_serial_baud=baud,
+                                                                  onboard_streams=streams))
     parser = mavlink2.MAVLink(None)
     parser.robust_parsing = True
     got, received = [], 0
@@ -100,5 +104,7 @@ def test_that_the_shaped_pty_paces_bytes_at_baud_over_10_and_drops_whole_message
     if baud == 57600:
         assert uart["tx_dropped_full"] > 0 and received > 0.9 * baud / 10 * 2.0   # full line, then drops
     else:
-        assert uart["tx_dropped_full"] == 0 and 35.0 < uart["load"]["tx_pct"] < 50.0
+        print(f"\n921600 baud, in-process: load {uart['load']['tx_pct']:.1f} %")
+        # 41 % with LOCAL_POSITION_NED and ATTITUDE_QUATERNION at 100 Hz; PX4's 30/50 Hz take ~6 % off
+        assert uart["tx_dropped_full"] == 0 and 28.0 < uart["load"]["tx_pct"] < 42.0
     assert {m.get_type() for m in got} >= {"HEARTBEAT", "ODOMETRY"}   # whole frames, none cut by a drop
