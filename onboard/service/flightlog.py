@@ -114,6 +114,7 @@ class FlightLogWriter:
         self.max_file_s = max_file_s
         self.dropped = 0
         self.written = 0
+        self._wall_minus_mono_ns = time.time_ns() - time.monotonic_ns()
         self._encoder = msgspec.json.Encoder(enc_hook=_enc_hook)
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
         self._channel_props = {**CHANNELS, **(extra_channels or {})}
@@ -152,8 +153,18 @@ class FlightLogWriter:
         self._open_file(self.path)
         log.info("flight log continues in %s", self.path)
 
+    def wall_ns(self, t_mono_s: float) -> int:
+        """The log time (wall clock, ns) of the monotonic instant ``t_mono_s``: messages are queued
+        by worker threads after their step and keep the step's instant. One offset per file (taken
+        when it opened), so equal instants get equal log times. A stamp more than a minute from now
+        (a test's injected clock) is logged at the present wall time."""
+        if not -60.0 < time.monotonic() - t_mono_s < 60.0:
+            return time.time_ns()
+        return int(t_mono_s * 1e9) + self._wall_minus_mono_ns
+
     def log(self, topic: str, t_s: float, fields: dict[str, Any]) -> bool:
-        """Queue one message (never blocks). False when dropped (queue full or closed)."""
+        """Queue one message (never blocks). False when dropped (queue full or closed). Its log
+        time is the wall clock at ``t_s`` (service monotonic clock, s)."""
         channel = self._channels.get(topic)
         if channel is None:
             raise KeyError(f"unknown flight-log topic {topic!r}")
@@ -161,7 +172,7 @@ class FlightLogWriter:
             return False
         data = self._encoder.encode({"t_s": t_s, **fields})
         try:
-            self._queue.put_nowait((channel, time.time_ns(), data))
+            self._queue.put_nowait((channel, self.wall_ns(t_s), data))
             return True
         except queue.Full:
             self.dropped += 1

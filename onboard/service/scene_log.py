@@ -56,7 +56,7 @@ class SceneLog:
         tf, scene, path = self._due("tf", now), self._due("scene", now), self._due("path", now)
         if not (tf or scene or path):
             return
-        t_ns = time.time_ns()
+        t_ns = self.flightlog.wall_ns(now)     # the step's instant (this runs later, on the log thread)
         pos = np.array(est.pos_enu_m, dtype=float)
         fl, vs = self.flightlog, self.scene
         if tf:
