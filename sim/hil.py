@@ -145,6 +145,16 @@ class RigConfig:
     exit_when_done: bool = False
     duration_s: float | None = None
     serial_baud: int | None = None           # the onboard link on a baud-shaped pty (serial URL), not UDP
+    # The onboard service alone on the last CPU (its [service] cpu_affinity), the sim and its servo
+    # board on the others, as on the Jetson where the service runs alone. No effect on one CPU.
+    pinned: bool = True
+
+
+def pin_split() -> tuple[list[int], list[int]] | None:
+    """(onboard CPUs, everything else's CPUs): the onboard service alone on the last core, the sim,
+    its servo board (and a bench) on the others. None on a single-core machine."""
+    cpus = sorted(os.sched_getaffinity(0))
+    return ([cpus[-1]], cpus[:-1]) if len(cpus) >= 2 else None
 
 
 class HilRig(StartedInContext):
@@ -197,6 +207,12 @@ class HilRig(StartedInContext):
             argv += ["--onboard-serial-baud", str(c.serial_baud), "--onboard-serial-link", str(tty_link)]
             mavlink_url = f"serial:{tty_link}:{c.serial_baud}"
         self.sim = self._spawn(f"sim_{c.vehicle_id}", argv)
+        split = pin_split() if c.pinned else None
+        if split:   # before the sim starts its threads and the simavr host (they inherit it)
+            try:
+                os.sched_setaffinity(self.sim.pid, split[1])
+            except OSError as exc:
+                log.warning("rig: the sim stays unpinned: %s", exc)
         status = self._wait(lambda: self._read(self.sim_status_path), ready_timeout_s, "the sim vehicle", self.sim)
         if c.servo_board != "none":
             status = self._wait(lambda: (s := self._read(self.sim_status_path)) and s.get("servo_pty") and s,
@@ -218,6 +234,8 @@ class HilRig(StartedInContext):
                                     "body": status["mocap"]["body"], "rate_hz": status["mocap"]["rate_hz"],
                                     # the system's latency, as an operator takes it from QTM's specification
                                     "capture_latency_s": status["mocap"]["latency_s"]}
+        if split:
+            service_cfg["service"] = {"cpu_affinity": split[0]}
         for key, value in c.service.items():   # merge tables one level deep
             if isinstance(value, dict) and isinstance(service_cfg.get(key), dict):
                 service_cfg[key] = {**service_cfg[key], **value}

@@ -42,7 +42,7 @@ from onboard.errors import LinkError, LinkTimeout, RingRotorError
 from onboard.service.flightlog import read_flight_log
 from sim.autopilot.config import EstimateCfg
 from sim.bench.common import distribution, print_table, progress, results_dir, write_json
-from sim.hil import REPO_ROOT, HilRig, RigConfig
+from sim.hil import REPO_ROOT, HilRig, RigConfig, pin_split
 
 log = logging.getLogger(__name__)
 
@@ -80,14 +80,6 @@ def ensure_solver(say: Callable[[str], None] = lambda m: None, timeout_s: float 
         raise RingRotorError(f"build-solver failed: {proc.stderr.strip()[-500:]}")
 
 
-def pin_split() -> tuple[list[int], list[int]] | None:
-    """(onboard CPUs, everything else's CPUs): the onboard service alone on the last core, the sim,
-    its servo board and the bench on the others, as on the Jetson where the service runs alone.
-    None on a single-core machine."""
-    cpus = sorted(os.sched_getaffinity(0))
-    return ([cpus[-1]], cpus[:-1]) if len(cpus) >= 2 else None
-
-
 def pin_threads(proc, cpus: list[int], children: bool = True) -> int:
     """Every thread of ``proc`` (a psutil.Process), and of its children, on ``cpus`` (threads made
     later inherit it); the number of threads pinned."""
@@ -121,7 +113,8 @@ def start_rig(workdir: Path, servo_board: str, pinned: bool = False) -> tuple[Hi
     split = pin_split() if pinned else None
     service = {"service": {"cpu_affinity": split[0]}} if split else {}
     rig = HilRig(RigConfig(workdir=workdir, vehicle_id=VEHICLE_ID, servo_board=servo_board, controller="nmpc",
-                           sim={"battery": {"capacity_mah": BENCH_BATTERY_MAH}}, service=service))
+                           sim={"battery": {"capacity_mah": BENCH_BATTERY_MAH}}, service=service,
+                           pinned=bool(split)))
     try:
         rig.start()
     except BaseException:

@@ -13,15 +13,15 @@ from .conftest import REPO_ROOT
 
 pytestmark = pytest.mark.hil
 
-# Bounds: what the loop on the state's clock does today on this 2-core machine, NOT what it
-# should do (issues 12 and 13 stay open on this). In a CI-like run (the suite on an otherwise
-# idle machine, service pinned to one core, sim + simavr on the other) the quick bench missed 84 %
-# of deadlines under issue 12's rule (a command > 5 ms after its state), with the step at 11 ms
-# median, the sim's states at 12 ms, and tracking max 0.60 m against the sim's truth (mean 85 mm).
-# Under the old loop and rule it was 4.4 % and 83 mm. These bounds catch a loop that stops
-# flying (a lost or crashed mission, a flight off by metres); the bench prints the figures.
-MAX_MISS_FRACTION = 0.97
-MAX_TRACKING_M = 0.9
+# Bounds, from what the loop does on this 2-core machine with the onboard service pinned to one
+# core and the sim + simavr on the other (the bench's default, as on the Jetson), idle otherwise:
+# `ringrotor-sim bench hil --duration-s 30` missed 1.9 % of deadlines under issue 12's rule (a
+# command > 5 ms after its state), latency 2.8 / 5.9 ms, tracking 19 mm mean / 91 mm max against the
+# sim's truth; the 0.5-min soak of hops 10.4 %. (At the start of the perf work: 84 %, 0.60 m.)
+# The bounds leave room for a CI host's noise, not for a degraded loop; issue 12's goal is 0.1 %.
+MAX_MISS_FRACTION = 0.20
+MAX_SOAK_MISS_FRACTION = 0.25
+MAX_TRACKING_M = 0.25
 
 HOP = """schema_version = 1
 mission_id = "hop"
@@ -63,9 +63,11 @@ def test_that_the_quick_hil_bench_reports_a_100_hz_loop_and_its_latency(tmp_path
     assert lp["steps"] > 100 * 10
     # the loop steps on the sim's 100 Hz states: their period is the sim's, which runs behind real
     # time on its one pinned core beside the simavr board (measured 10.8-12.1 ms median)
-    assert 9.5 < lp["period_ms"]["median"] < 16.0
+    assert 9.5 < lp["period_ms"]["median"] < 12.5
     assert lp["period_ms"]["std"] < 5.0 and lp["jitter_abs_ms"]["p99"] < 25.0
-    assert 0 <= lp["deadline_misses"] < MAX_MISS_FRACTION * lp["steps"]
+    print(f"\n[bench hil] misses {lp['deadline_misses']} of {lp['steps']}, latency {lp['latency_ms']}, "
+          f"tracking {r['tracking_error_m']}")
+    assert 0 <= lp["deadline_misses"] < MAX_MISS_FRACTION * lp["steps"], (lp["deadline_misses"], lp["steps"])
     assert 0.0 < lp["latency_ms"]["median"] <= lp["latency_ms"]["p99"] < 60.0
     assert 0.0 < lp["solve_ms"]["median"] < 10.0
     assert r["sim_state_age_ms"]["estimator_latency"] > 0
@@ -95,7 +97,7 @@ def test_that_the_quick_soak_repeats_the_mission_and_reports_memory_over_time(tm
     assert r["reconnects"]["servo_link_samples"] >= 20 and r["reconnects"]["servo_link"] == 0
     assert r["reconnects"]["zenoh_telemetry_gaps"] == 0
     assert isinstance(r["deadline_misses"]["total"], int)
-    assert r["deadline_misses"]["total"] < MAX_MISS_FRACTION * r["deadline_misses"]["steps"]
+    assert r["deadline_misses"]["total"] < MAX_SOAK_MISS_FRACTION * r["deadline_misses"]["steps"], r["deadline_misses"]
     check_processes(r["processes"])
     series = r["series"]["onboard"]
     assert len(series) >= 20 and series[0]["t_s"] < series[-1]["t_s"]

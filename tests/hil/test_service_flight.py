@@ -15,13 +15,12 @@ from .conftest import to_toml, wait_until
 
 pytestmark = pytest.mark.hil
 
-# Tracking bounds, now against the sim's truth (they were set against the service's estimate; on
+# Tracking bounds, against the sim's truth (they were set against the service's estimate; on
 # this machine truth and estimate differ by the estimate's ~50 ms lag: 6 mm mean in hover-morph).
-# In the full suite at the end of 2026-12-18 the sim overran most of its 2 ms steps (13065 in 30 s)
-# and the built-in flight missed the 3 cm / 15 cm bounds; until the sim's real-time cost and the
-# loop's HIL latency are fixed (issues 12, 13 open), these catch only a flight that goes wrong.
-BUILTIN_MEAN_M, BUILTIN_MAX_M = 0.10, 0.60
-MODES_MAX_M = 0.50
+# Measured on the idle machine with the rig pinned (service on one core, sim on the other):
+# built-in 11.9 mm mean / 81 mm max, each offboard mode 82 mm max.
+BUILTIN_MEAN_M, BUILTIN_MAX_M = 0.03, 0.15
+MODES_MAX_M = 0.15
 CHANNELS = ("/state", "/reference", "/commands", "/thrusts", "/size", "/solver", "/links", "/events",
             "/payload", "/mission")
 
