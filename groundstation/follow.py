@@ -12,6 +12,8 @@ from onboard.interface.schemas import (
     TERMINAL_EVENTS, Event, EventKind, Mission, MissionReply, MissionState, MissionStatus, Telemetry,
 )
 
+EVENT_GRACE_S = 1.0   # after telemetry shows a mission's end, how long to wait for its event
+
 _TERMINAL_STATES = {MissionState.COMPLETED: EventKind.MISSION_COMPLETED,
                     MissionState.FAILED: EventKind.MISSION_FAILED,
                     MissionState.ABORTED: EventKind.MISSION_ABORTED}
@@ -68,9 +70,12 @@ def follow(get: Callable[..., object], mission: Mission, reply: MissionReply, fi
     The end is seen in an event or, if that was lost, in telemetry; :class:`LinkTimeout` after
     ``finish_timeout_s``. The ground station's one follower: the CLI and the benches use it."""
     deadline = time.monotonic() + finish_timeout_s
+    seen_in_telemetry: Outcome | None = None   # the end seen in telemetry, waiting for its event's reason
     while True:
         remaining = deadline - time.monotonic()
         if remaining <= 0:
+            if seen_in_telemetry is not None:
+                return seen_in_telemetry
             raise LinkTimeout(f"mission {mission.mission_id!r} did not end within "
                               f"{finish_timeout_s:g} s")
         try:
@@ -85,5 +90,8 @@ def follow(get: Callable[..., object], mission: Mission, reply: MissionReply, fi
                 return Outcome(item.kind, reply, item.message)
         elif isinstance(item, Telemetry) and item.mission.mission_id == mission.mission_id:
             on_status(item.mission)
-            if item.mission.state in _TERMINAL_STATES:
-                return Outcome(_TERMINAL_STATES[item.mission.state], reply)
+            if item.mission.state in _TERMINAL_STATES and seen_in_telemetry is None:
+                # Telemetry can show the end before the event that gives its reason arrives:
+                # wait a little for it, then end on the telemetry (the event may have been lost).
+                seen_in_telemetry = Outcome(_TERMINAL_STATES[item.mission.state], reply)
+                deadline = min(deadline, time.monotonic() + EVENT_GRACE_S)

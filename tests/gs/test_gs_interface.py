@@ -282,3 +282,28 @@ def test_that_the_follower_ends_on_the_missions_terminal_event_and_times_out_oth
     assert [e.kind for e in seen] == [EventKind.STEP_DONE, EventKind.MISSION_FAILED]
     with pytest.raises(LinkTimeout, match="did not end within 0.3 s"):
         follow(queue.Queue().get, mission, reply, 0.3)
+
+
+def test_that_the_follower_waits_for_the_reason_when_telemetry_shows_the_end_first():
+    import queue
+    import threading
+    import time
+
+    from groundstation.follow import EVENT_GRACE_S, follow
+    from onboard.interface import Event, EventKind, MissionReply
+    from onboard.interface.schemas import MissionState, MissionStatus, Telemetry
+
+    mission = Mission("m1", [Takeoff(1.0), Land()])
+    reply = MissionReply(True, "m1", [], "rr1")
+    failed = Telemetry("rr1", 1.0, mission=MissionStatus("m1", MissionState.FAILED, 1, "goto", 0.5))
+    inbox: queue.Queue = queue.Queue()
+    inbox.put(failed)                       # the end in telemetry, its event 0.2 s later
+    threading.Timer(0.2, lambda: inbox.put(Event("rr1", EventKind.MISSION_FAILED, 1.2, "crashed: wall", "m1"))).start()
+    outcome = follow(inbox.get, mission, reply, 5.0)
+    assert outcome.kind is EventKind.MISSION_FAILED and outcome.message == "crashed: wall"
+    inbox = queue.Queue()
+    inbox.put(failed)                       # the event lost: the telemetry ends it after the grace
+    t0 = time.monotonic()
+    outcome = follow(inbox.get, mission, reply, 5.0)
+    assert outcome.kind is EventKind.MISSION_FAILED and outcome.message == ""
+    assert EVENT_GRACE_S - 0.1 < time.monotonic() - t0 < EVENT_GRACE_S + 0.6
