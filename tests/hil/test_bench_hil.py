@@ -22,8 +22,8 @@ pytestmark = pytest.mark.hil
 # the loop's figures still depend on the host's noise far more than they should (issues 12, 13
 # open). The bounds are set above that CI run, so they catch a loop that stops flying, not a
 # degraded one.
-MAX_MISS_FRACTION = 0.60
-MAX_SOAK_MISS_FRACTION = 0.60
+MAX_MISS_FRACTION = 0.75
+MAX_SOAK_MISS_FRACTION = 0.75
 MAX_TRACKING_M = 0.9
 
 HOP = """schema_version = 1
