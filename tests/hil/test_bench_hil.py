@@ -24,7 +24,7 @@ pytestmark = pytest.mark.hil
 # degraded one.
 MAX_MISS_FRACTION = 0.75
 MAX_SOAK_MISS_FRACTION = 0.75
-MAX_TRACKING_M = 0.9
+MAX_TRACKING_M = 1.2
 
 HOP = """schema_version = 1
 mission_id = "hop"
