@@ -111,10 +111,10 @@ def start_rig(workdir: Path, servo_board: str, pinned: bool = False) -> tuple[Hi
     if workdir.exists():
         shutil.rmtree(workdir)
     split = pin_split() if pinned else None
-    service = {"service": {"cpu_affinity": split[0]}} if split else {}
+    # RigConfig.pinned puts the service on split[0] (its [service] cpu_affinity) and the sim with
+    # its servo board on split[1]; this bench joins them there below.
     rig = HilRig(RigConfig(workdir=workdir, vehicle_id=VEHICLE_ID, servo_board=servo_board, controller="nmpc",
-                           sim={"battery": {"capacity_mah": BENCH_BATTERY_MAH}}, service=service,
-                           pinned=bool(split)))
+                           sim={"battery": {"capacity_mah": BENCH_BATTERY_MAH}}, pinned=bool(split)))
     try:
         rig.start()
     except BaseException:
@@ -122,7 +122,6 @@ def start_rig(workdir: Path, servo_board: str, pinned: bool = False) -> tuple[Hi
         raise
     pin = {"pinned": False, "onboard_cpus": None, "others_cpus": None}
     if split:
-        pin_threads(rig.sim.ps(), split[1])
         pin_threads(this_process(), split[1], children=False)   # the rig's processes are our children
         try:
             onboard_cpus = sorted(rig.service.ps().cpu_affinity())
