@@ -170,6 +170,16 @@ def quat_from_yaw(yaw_rad: float) -> np.ndarray:
     return np.array([np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2)])
 
 
+def quat_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
+    """[w, x, y, z] of the rotation by ``|rotvec|`` rad about ``rotvec`` (e.g. a gyro rate times
+    a time step: ``q_next = quat_multiply(q, quat_from_rotvec(rate_body * dt))``)."""
+    v = np.asarray(rotvec, dtype=float)
+    angle = math.sqrt(float(v @ v))
+    if angle < 1e-12:
+        return np.array([1.0, 0.5 * v[0], 0.5 * v[1], 0.5 * v[2]])
+    return np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) / angle * v])
+
+
 def rot_z(yaw_rad: float) -> np.ndarray:
     """3x3 rotation about z by ``yaw_rad``."""
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)

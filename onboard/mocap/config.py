@@ -63,6 +63,21 @@ class MocapSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # fusion on the onboard computer of the mocap pose with the autopilot's IMU (HIGHRES_IMU).
     state_source: Literal["autopilot", "onboard"] = "autopilot"
     gate_state: bool = True                    # "autopilot": its estimate counts as stale while mocap is lost
+    # "onboard": the filter's noise model (onboard.mocap.fusion.FusionTuning; 1-sigma, SI)
+    fusion_pos_std_m: Pos = 0.0005             # mocap position noise per axis
+    fusion_accel_psd: Pos = 0.5                # IMU acceleration error, (m/s²)²/Hz
+    fusion_jerk_psd: Pos = 400.0               # without an IMU stream: white-noise jerk, (m/s³)²/Hz
+    # The accelerometer as the filter's input (HIGHRES_IMU asked for at fusion_imu_rate_hz). Off by
+    # default: the filter runs on this computer's clock, and a simulator that falls behind real time
+    # (HIL on a loaded host) feeds accelerations per sim second (docs/mocap.md)
+    fusion_use_accel: bool = False
+    fusion_imu_rate_hz: Annotated[float, msgspec.Meta(gt=0, le=1000)] = 100.0
+
+    def fusion_tuning(self):
+        from onboard.mocap.fusion import FusionTuning
+
+        return FusionTuning(pos_std_m=self.fusion_pos_std_m, accel_psd=self.fusion_accel_psd,
+                            jerk_psd=self.fusion_jerk_psd, use_accel=self.fusion_use_accel)
 
     @property
     def server_port(self) -> int:

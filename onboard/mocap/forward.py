@@ -67,12 +67,12 @@ class MocapForwarder:
     """Owns the mocap source and its monitor; sends ODOMETRY on ``link`` (a MavlinkLink)."""
 
     def __init__(self, cfg: MocapSection, link, source: MocapSource | None = None,
-                 on_good: Callable[[MocapSample], None] | None = None):
+                 on_good: Callable[[MocapSample, float, int], None] | None = None):
         self.cfg = cfg
         self.link = link
         self.source = source if source is not None else open_source(cfg)
         self.monitor = MocapMonitor(cfg)
-        self.on_good = on_good            # e.g. the onboard fusion (state_source = "onboard")
+        self.on_good = on_good            # (sample, capture time, reset counter): the onboard fusion
         self.latest: MocapSample | None = None
         self._cov = pose_covariance(cfg.pos_std_m, cfg.att_std_rad)
         self._lock = threading.Lock()
@@ -91,13 +91,14 @@ class MocapForwarder:
         if verdict is Verdict.DROP:
             return
         self.latest = s
+        # capture time on our clock: the frame clock mapped by its least-delayed frames, minus the
+        # system's own latency (the stamp the autopilot gets, and the time the onboard fusion uses)
+        t_capture = min(s.t_rx_s, self._clock.local_time(s.t_mocap_s, s.t_rx_s) - self.cfg.capture_latency_s)
         if self.on_good is not None:
-            self.on_good(s)
+            self.on_good(s, t_capture, reset)
         if not self.cfg.forward:
             return
-        t_local = s.t_rx_s
-        if self.cfg.stamp == "capture":
-            t_local = self._clock.local_time(s.t_mocap_s, s.t_rx_s) - self.cfg.capture_latency_s
+        t_local = t_capture if self.cfg.stamp == "capture" else s.t_rx_s
         t_ap = self.link.timesync.autopilot_time_s(t_local)
         if t_ap is None:
             self.not_synced += 1

@@ -7,58 +7,94 @@
   mocap stream is lost or frozen: the autopilot is then dead-reckoning on its IMU, and the
   service's state-dropout failsafes (docs/safety.md) act at once instead of flying on a drifting
   estimate.
-- ``"onboard"``: a fusion on the onboard computer (:class:`OnboardFusion`): position and attitude
-  from the newest mocap frame, velocity from a second-order observer on the mocap positions,
-  body rates from the autopilot's IMU (the gyro rates in its ATTITUDE_QUATERNION/ODOMETRY).
-  One hop shorter (no round trip through the autopilot), but without the autopilot's
-  accelerometer-aided velocity.
+- ``"onboard"``: a fusion on the onboard computer (:class:`OnboardFusion`, the glue around the
+  pure :class:`onboard.mocap.fusion.MocapImuFilter`): a Kalman filter per axis fed with each
+  mocap position at its capture time (constant-acceleration model; the autopilot's
+  accelerometer from HIGHRES_IMU as its input with ``fusion_use_accel``), predicted to the
+  frame's arrival; attitude from the mocap turned forward with the gyro; body rates from the
+  newest gyro reading (HIGHRES_IMU, ATTITUDE_QUATERNION or the autopilot's ODOMETRY). One hop
+  shorter than the autopilot's estimate (no round trip through it).
 """
 from __future__ import annotations
 
 import threading
 import time
 
-import numpy as np
-
+from onboard.frames import frd_to_flu_vec
 from onboard.mocap.config import MocapSection
 from onboard.mocap.forward import MocapForwarder
+from onboard.mocap.fusion import FusionTuning, MocapImuFilter
 from onboard.mocap.source import MocapSample
 from onboard.service.ports import StateEstimate
 
+_IMU_ACC_GYRO = 0b111111    # HIGHRES_IMU fields_updated: x/y/z acc and x/y/z gyro
+
 
 class OnboardFusion:
-    """Mocap pose + autopilot gyro → the controller's state. Thread-safe (mocap thread writes)."""
+    """Thin glue: mocap frames (the mocap thread), IMU/attitude/odometry messages (the MAVLink
+    reader thread) → :class:`MocapImuFilter`; the loop reads :meth:`state` / :meth:`wait_state`.
+    The state is stamped with the newest fused frame's arrival (predicted to that instant), so it
+    ages by itself when the mocap stops."""
 
-    def __init__(self, rate_hz: float, bandwidth_rad_s: float = 15.0):
+    def __init__(self, tuning: FusionTuning | None = None):
         self._lock = threading.Lock()
-        self._wn = bandwidth_rad_s
-        self._dt_nominal = 1.0 / rate_hz
-        self._pos: np.ndarray | None = None
-        self._vel = np.zeros(3)
-        self._last: MocapSample | None = None
+        self._new = threading.Condition(self._lock)
+        self.filter = MocapImuFilter(tuning)
+        self._t_rx: float | None = None
+        self._reset_counter: int | None = None
+        self.imu_messages = 0
 
-    def on_sample(self, s: MocapSample) -> None:
-        with self._lock:
-            if self._pos is None or self._last is None:
-                self._pos, self._vel = s.pos_enu_m.copy(), np.zeros(3)
-            else:
-                dt = s.t_mocap_s - self._last.t_mocap_s
-                if not 0 < dt < 0.5:
-                    dt = max(s.t_rx_s - self._last.t_rx_s, 1e-3)
-                pred = self._pos + self._vel * dt
-                e = s.pos_enu_m - pred
-                zeta = 0.9
-                self._pos = pred + min(1.0, 2 * zeta * self._wn * dt) * e
-                self._vel = self._vel + self._wn * self._wn * dt * e
-            self._last = s
+    # mocap thread
+    def on_mocap(self, s: MocapSample, t_capture_s: float, reset_counter: int = 0) -> None:
+        with self._new:
+            if self._reset_counter is not None and reset_counter != self._reset_counter:
+                self.filter.reset()        # a jump: restart the track instead of fusing a step
+            self._reset_counter = reset_counter
+            if self.filter.add_mocap(min(t_capture_s, s.t_rx_s), s.pos_enu_m, s.quat_wxyz):
+                self._t_rx = s.t_rx_s
+                self._new.notify_all()
 
-    def state(self, rate_flu_rad_s: np.ndarray | None) -> StateEstimate | None:
+    # MAVLink reader thread (link.add_listener / add_state_listener)
+    def on_highres_imu(self, msg, t_rx_s: float) -> None:
+        if msg.fields_updated and (msg.fields_updated & _IMU_ACC_GYRO) != _IMU_ACC_GYRO:
+            return
+        f = frd_to_flu_vec([msg.xacc, msg.yacc, msg.zacc])
+        w = frd_to_flu_vec([msg.xgyro, msg.ygyro, msg.zgyro])
         with self._lock:
-            s = self._last
-            if s is None or self._pos is None:
-                return None
-            rate = np.zeros(3) if rate_flu_rad_s is None else np.asarray(rate_flu_rad_s, dtype=float)
-            return StateEstimate(s.t_rx_s, self._pos.copy(), self._vel.copy(), s.quat_wxyz.copy(), rate)
+            self.imu_messages += 1
+            self.filter.add_imu(t_rx_s, f, w)
+
+    def on_attitude_quaternion(self, msg, t_rx_s: float) -> None:
+        w = frd_to_flu_vec([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
+        with self._lock:
+            self.filter.add_gyro(t_rx_s, w)
+
+    def on_state(self, est: StateEstimate) -> None:
+        with self._lock:
+            self.filter.add_gyro(est.t_rx_s, est.rate_flu_rad_s)
+
+    # control loop
+    def state(self) -> StateEstimate | None:
+        with self._lock:
+            t = self._t_rx
+            out = self.filter.output(t) if t is not None else None
+        if out is None:
+            return None
+        return StateEstimate(t, out.pos_enu_m, out.vel_enu_m_s, out.quat_wxyz, out.rate_flu_rad_s, source="onboard")
+
+    def wait_state(self, newer_than_s: float, timeout_s: float) -> StateEstimate | None:
+        deadline = time.monotonic() + timeout_s
+        with self._new:
+            while self._t_rx is None or self._t_rx <= newer_than_s:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._new.wait(remaining)
+        return self.state()
+
+    def stats(self) -> dict:
+        with self._lock:
+            return {**self.filter.stats(), "imu_messages": self.imu_messages}
 
 
 class MocapStatePort:
@@ -76,10 +112,10 @@ class MocapStatePort:
         return getattr(self._inner, name)
 
     def latest_state(self) -> StateEstimate | None:
-        est = self._inner.latest_state()
         if self._fusion is not None:
             # stamped with the newest good frame's arrival: it ages by itself when mocap stops
-            return self._fusion.state(est.rate_flu_rad_s if est is not None else None)
+            return self._fusion.state()
+        est = self._inner.latest_state()
         if not self._cfg.gate_state or self._fwd.healthy():
             self._last_trusted = est
             return est
@@ -88,16 +124,9 @@ class MocapStatePort:
     def wait_state(self, newer_than_s: float, timeout_s: float) -> StateEstimate | None:
         """The loop's pacing call: a state newer than ``newer_than_s`` within ``timeout_s``, else
         None — gated like :meth:`latest_state` (while the mocap is lost no new state comes)."""
-        deadline = time.monotonic() + timeout_s
         if self._fusion is not None:
-            while True:
-                st = self.latest_state()
-                if st is not None and st.t_rx_s > newer_than_s:
-                    return st
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return None
-                time.sleep(min(0.002, remaining))
+            return self._fusion.wait_state(newer_than_s, timeout_s)
+        deadline = time.monotonic() + timeout_s
         est = self._inner.wait_state(newer_than_s, timeout_s)
         if est is None or not self._cfg.gate_state or self._fwd.healthy():
             if est is not None:
@@ -109,12 +138,19 @@ class MocapStatePort:
     def stats(self) -> dict:
         s = self._inner.stats()
         s["mocap"] = self._fwd.stats()
+        if self._fusion is not None:
+            s["mocap"]["fusion"] = self._fusion.stats()
         return s
 
 
 def open_mocap(cfg: MocapSection, link, autopilot_port):
     """Start the mocap source and forwarder; return (forwarder, the port the loop should use)."""
-    fusion = OnboardFusion(cfg.rate_hz) if cfg.state_source == "onboard" else None
-    fwd = MocapForwarder(cfg, link, on_good=fusion.on_sample if fusion is not None else None)
+    fusion = None
+    if cfg.state_source == "onboard":
+        fusion = OnboardFusion(cfg.fusion_tuning())
+        link.add_listener("HIGHRES_IMU", fusion.on_highres_imu)
+        link.add_listener("ATTITUDE_QUATERNION", fusion.on_attitude_quaternion)
+        link.add_state_listener(fusion.on_state)
+    fwd = MocapForwarder(cfg, link, on_good=fusion.on_mocap if fusion is not None else None)
     fwd.start()
     return fwd, MocapStatePort(autopilot_port, fwd, cfg, fusion)

@@ -100,7 +100,10 @@ class Service:
         log.info("autopilot: %s", self.autopilot_info.summary())
         from onboard.mavlink.streams import request_rates
 
-        self.stream_requests = request_rates(self.link, self.mavlink_section.request_rates_hz)
+        rates = dict(self.mavlink_section.request_rates_hz)
+        if cfg.mocap.enabled and cfg.mocap.state_source == "onboard" and cfg.mocap.fusion_use_accel:
+            rates.setdefault("HIGHRES_IMU", cfg.mocap.fusion_imu_rate_hz)   # the onboard fusion's accelerometer
+        self.stream_requests = request_rates(self.link, rates)
         self.autopilot = AutopilotPortAdapter(self.link)
         if cfg.mocap.enabled:
             from onboard.mocap.forward import vision_fusion_problems

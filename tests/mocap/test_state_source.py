@@ -3,10 +3,11 @@ autopilot's estimate while the mocap is lost."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from onboard.mocap.config import MocapSection
 from onboard.mocap.forward import MocapForwarder
-from onboard.mocap.runtime import MocapStatePort, OnboardFusion
+from onboard.mocap.runtime import MocapStatePort
 from onboard.mocap.source import MocapSample
 from onboard.service.ports import StateEstimate
 
@@ -17,17 +18,106 @@ def sample(k: int, t: float, pos, tracked=True) -> MocapSample:
     return MocapSample(t, t, k, tracked, np.asarray(pos, float) if tracked else None, Q0 if tracked else None)
 
 
-def test_that_the_onboard_fusion_gives_position_velocity_from_mocap_and_rates_from_the_autopilot_gyro():
-    f = OnboardFusion(rate_hz=100.0)
-    rng = np.random.default_rng(0)
-    for k in range(300):                  # 1.5 m/s along x, 0.2 mm noise
-        t = k * 0.01
-        f.on_sample(sample(k, t, [1.5 * t + 2e-4 * rng.standard_normal(), 0.0, 1.0]))
-    st = f.state(np.array([0.0, 0.0, 0.3]))
-    assert abs(st.pos_enu_m[0] - 1.5 * 2.99) < 0.005
-    assert abs(st.vel_enu_m_s[0] - 1.5) < 0.05 and abs(st.vel_enu_m_s[1]) < 0.05
-    np.testing.assert_allclose(st.rate_flu_rad_s, [0.0, 0.0, 0.3])
-    assert st.t_rx_s == 2.99                 # stamped with the newest mocap frame: it ages when mocap stops
+LATENCY_S = 0.008     # capture → arrival
+
+
+def _circle(t):
+    """A 1 Hz circle of 0.5 m radius (3.1 m/s, 20 m/s²) in x-y while yawing at 2 rad/s."""
+    w = 2 * np.pi
+    pos = np.array([0.5 * np.cos(w * t), 0.5 * np.sin(w * t), 1.0])
+    vel = np.array([-0.5 * w * np.sin(w * t), 0.5 * w * np.cos(w * t), 0.0])
+    yaw = 2.0 * t
+    return pos, vel, np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def _fly_circle(filt, seconds=3.0, rate_hz=100.0, accel=False, seed=0):
+    """Mocap frames of the circle (0.2 mm noise) reaching the filter LATENCY_S after capture, the
+    gyro (and the accelerometer) every 5 ms; returns (arrival time, truth at arrival, output)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(int(seconds * 200)):
+        t = k * 0.005
+        p, v, q = _circle(t)
+        if accel:
+            w = 2 * np.pi
+            a_enu = -w * w * (p - [0, 0, 1.0])
+            from onboard.frames import world_to_body_vec
+            filt.add_imu(t, world_to_body_vec(q, a_enu + [0, 0, 9.81]), [0.0, 0.0, 2.0])
+        else:
+            filt.add_gyro(t, [0.0, 0.0, 2.0])
+        if k % int(200 / rate_hz) == 0 and t > LATENCY_S:
+            tc = t - LATENCY_S
+            pc, _, qc = _circle(tc)
+            filt.add_mocap(tc, pc + 2e-4 * rng.standard_normal(3), qc)
+            out.append((t, (p, v, q), filt.output(t)))
+    return out
+
+
+def test_that_the_onboard_filter_tracks_a_fast_circle_without_the_lag_of_the_mocap():
+    from onboard.mocap.fusion import MocapImuFilter
+
+    runs = _fly_circle(MocapImuFilter())[100:]                 # after 1 s
+    pos_err = [np.linalg.norm(o.pos_enu_m - p) for _, (p, _, _), o in runs]
+    vel_err = [np.linalg.norm(o.vel_enu_m_s - v) for _, (_, v, _), o in runs]
+    att_err = [2 * np.arccos(min(1.0, abs(float(o.quat_wxyz @ q)))) for _, (_, _, q), o in runs]
+    # predicted to the arrival: the 8 ms latency alone would be 25 mm at 3.1 m/s, 0.9° at 2 rad/s;
+    # the former observer's 0.12 s velocity lag would be 2.3 m/s
+    assert np.mean(pos_err) < 0.002 and np.max(pos_err) < 0.005, (np.mean(pos_err), np.max(pos_err))
+    assert np.sqrt(np.mean(np.square(vel_err))) < 0.08 and np.max(vel_err) < 0.25, np.max(vel_err)
+    assert np.degrees(np.max(att_err)) < 0.1
+    assert not runs[-1][2].imu_aided
+    np.testing.assert_allclose(runs[-1][2].rate_flu_rad_s, [0.0, 0.0, 2.0])
+
+
+def test_that_the_accelerometer_input_cuts_the_velocity_noise_and_learns_its_bias():
+    from onboard.mocap.fusion import FusionTuning, MocapImuFilter
+
+    class Biased(MocapImuFilter):         # an accelerometer 0.3 m/s² off along body x
+        def add_imu(self, t, f, w):
+            super().add_imu(t, np.asarray(f) + [0.3, 0.0, 0.0], w)
+
+    plain = _fly_circle(MocapImuFilter(), seconds=6.0)[300:]
+    aided = _fly_circle(Biased(FusionTuning(use_accel=True)), seconds=6.0, accel=True)[300:]
+    rms = [np.sqrt(np.mean([np.sum((o.vel_enu_m_s - v) ** 2) for _, (_, v, _), o in r])) for r in (plain, aided)]
+    assert aided[-1][2].imu_aided and rms[1] < 0.5 * rms[0], rms
+
+
+def test_that_the_onboard_filter_refuses_old_frames_and_restarts_after_a_gap():
+    from onboard.mocap.fusion import MocapImuFilter
+
+    f = MocapImuFilter()
+    assert f.output(0.0) is None                                   # nothing yet
+    for k in range(50):                                            # 1 m/s along x
+        assert f.add_mocap(k * 0.01, [k * 0.01, 0.0, 1.0], Q0)
+    assert not f.add_mocap(0.2, [5.0, 0.0, 1.0], Q0) and f.rejected == 1   # older than the newest
+    assert not f.add_mocap(0.6, [np.nan, 0.0, 1.0], Q0)
+    assert abs(f.output(0.49).vel_enu_m_s[0] - 1.0) < 0.02
+    assert f.output(0.49 + 1.0).t_s == pytest.approx(0.49 + f.tuning.max_predict_s)   # never far ahead
+    f.add_mocap(2.0, [3.0, 0.0, 1.0], Q0)                         # 1.5 s later: a new track
+    assert f.restarts == 1 and f.output(2.0).vel_enu_m_s[0] == 0.0
+
+
+def test_that_the_onboard_fusion_wakes_the_loop_on_each_frame_and_its_state_ages_without_mocap():
+    import threading
+    import time
+
+    from onboard.mocap.runtime import OnboardFusion
+
+    fusion = OnboardFusion()
+    now = time.monotonic()
+    assert fusion.state() is None and fusion.wait_state(0.0, 0.01) is None
+    fusion.on_state(StateEstimate(now, np.zeros(3), np.zeros(3), Q0, np.array([0.0, 0.0, 0.3])))
+    fusion.on_mocap(sample(1, now - 0.008, [0.0, 0.0, 1.0]), now - 0.008)
+    first = fusion.state()
+    assert first.t_rx_s == now - 0.008 and first.source == "onboard"
+    np.testing.assert_allclose(first.rate_flu_rad_s, [0.0, 0.0, 0.3])   # the autopilot's gyro
+    later = time.monotonic()
+    threading.Timer(0.05, lambda: fusion.on_mocap(sample(2, later, [0.0, 0.0, 1.0]), later - 0.008)).start()
+    t0 = time.monotonic()
+    st = fusion.wait_state(first.t_rx_s, 2.0)
+    assert st.t_rx_s == later and 0.04 < time.monotonic() - t0 < 1.0     # woken by the frame, not a poll
+    assert fusion.wait_state(later, 0.05) is None                        # no frame: nothing newer
+    assert fusion.state().t_rx_s == later                                # it ages: the loop's dropout
 
 
 class _Port:

@@ -62,3 +62,12 @@ def test_that_an_invalid_quaternion_is_rejected():
         frames.quat_enu_flu_to_ned_frd([0, 0, 0, 0])
     with pytest.raises(ValueError):
         frames.quat_enu_flu_to_ned_frd([np.nan, 0, 0, 1])
+
+
+def test_that_a_rotation_vector_turns_into_the_quaternion_of_that_rotation():
+    from onboard.frames import quat_from_rotvec, quat_from_yaw, rotmat_from_quat
+
+    np.testing.assert_allclose(quat_from_rotvec([0.0, 0.0, 0.7]), quat_from_yaw(0.7), atol=1e-12)
+    r = rotmat_from_quat(quat_from_rotvec([np.pi / 2, 0.0, 0.0]))      # +90° about x: y → z
+    np.testing.assert_allclose(r @ [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(quat_from_rotvec([0.0, 0.0, 0.0]), [1.0, 0.0, 0.0, 0.0])
