@@ -148,6 +148,48 @@ class RigConfig:
     # The onboard service alone on the last CPU (its [service] cpu_affinity), the sim and its servo
     # board on the others, as on the Jetson where the service runs alone. No effect on one CPU.
     pinned: bool = True
+    # Round-robin real-time scheduling where the system permits: the service (its [service]
+    # sched_policy, as deploy/ringrotor-onboard.service runs it on the Jetson) above the sim and its
+    # servo board (which stand in for an autopilot and an Arduino with CPUs of their own), both
+    # above everything else on the machine. Refused (no CAP_SYS_NICE): both run as before, and
+    # rig.realtime says so.
+    realtime: bool = True
+
+
+SERVICE_RT_PRIORITY = 50     # SCHED_RR priorities of the rig's processes (1-99)
+SIM_RT_PRIORITY = 40
+# The servo board under simavr below the sim: when it has fallen behind the wall clock it runs
+# flat out to catch up, and at the sim's own priority it would hold the core for a whole RR slice.
+SERVO_BOARD_RT_PRIORITY = 30
+
+
+def realtime_threads(pid: int, priority: int, child_priority: int | None = None) -> tuple[int, str | None]:
+    """SCHED_RR ``priority`` for every thread of process ``pid``, ``child_priority`` for its
+    children's (None: leave them): threads and processes made later inherit it. Returns (threads
+    set, the refusal or None)."""
+    pids, done, refused = [(pid, priority)], 0, None
+    while pids:
+        p, prio = pids.pop()
+        param = os.sched_param(prio)
+        try:
+            tids = [int(t) for t in os.listdir(f"/proc/{p}/task")]
+        except OSError:
+            continue
+        for tid in tids:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_RR, param)
+                done += 1
+            except PermissionError as exc:
+                return done, f"SCHED_RR {prio}: {exc.strerror}"
+            except OSError:
+                pass      # the thread ended meanwhile
+            if child_priority is not None:
+                try:
+                    with open(f"/proc/{p}/task/{tid}/children") as f:
+                        pids += [(int(c), child_priority) for c in f.read().split()]
+                except OSError:
+                    pass
+    return done, refused
 
 
 def pin_split() -> tuple[list[int], list[int]] | None:
@@ -172,6 +214,9 @@ class HilRig(StartedInContext):
         self.service_status_path = self.workdir / f"service_{cfg.vehicle_id}.json"
         self.truth_log_path = self.workdir / f"truth_{cfg.vehicle_id}.csv"   # the sim's true pose, for the judge
         self.log_dir = self.workdir / "logs"
+        # what the rig asked of the scheduler and what it got (RigConfig.realtime), for every report
+        self.realtime: dict = {"asked": cfg.realtime, "policy": "other", "sim_priority": 0,
+                               "service_priority": 0, "servo_board_priority": 0, "refused": None}
 
     # ------------------------------------------------------------ lifecycle (with HilRig(...): sim.lifecycle)
     def _spawn(self, name: str, argv: list[str]) -> Proc:
@@ -213,6 +258,14 @@ class HilRig(StartedInContext):
                 os.sched_setaffinity(self.sim.pid, split[1])
             except OSError as exc:
                 log.warning("rig: the sim stays unpinned: %s", exc)
+        if c.realtime:
+            _, refused = realtime_threads(self.sim.pid, SIM_RT_PRIORITY)
+            if refused:
+                log.warning("rig: real-time scheduling refused, the rig runs as SCHED_OTHER: %s", refused)
+                self.realtime["refused"] = refused
+            else:
+                self.realtime.update(policy="rr", sim_priority=SIM_RT_PRIORITY, service_priority=SERVICE_RT_PRIORITY,
+                                     servo_board_priority=SERVO_BOARD_RT_PRIORITY)
         status = self._wait(lambda: self._read(self.sim_status_path), ready_timeout_s, "the sim vehicle", self.sim)
         if c.servo_board != "none":
             status = self._wait(lambda: (s := self._read(self.sim_status_path)) and s.get("servo_pty") and s,
@@ -236,6 +289,9 @@ class HilRig(StartedInContext):
                                     "capture_latency_s": status["mocap"]["latency_s"]}
         if split:
             service_cfg["service"] = {"cpu_affinity": split[0]}
+        if self.realtime["policy"] == "rr":
+            service_cfg["service"] = {**service_cfg.get("service", {}), "sched_policy": "rr",
+                                      "sched_priority": SERVICE_RT_PRIORITY}
         for key, value in c.service.items():   # merge tables one level deep
             if isinstance(value, dict) and isinstance(service_cfg.get(key), dict):
                 service_cfg[key] = {**service_cfg[key], **value}
@@ -259,6 +315,8 @@ class HilRig(StartedInContext):
         self.service = self._spawn(f"onboard_{c.vehicle_id}", argv)
         self._wait(lambda: "running (" in self.service.output(20000), ready_timeout_s + 60, "the onboard service",
                    self.service)
+        if self.realtime["policy"] == "rr":   # the sim's threads and its servo board, made since
+            realtime_threads(self.sim.pid, SIM_RT_PRIORITY, SERVO_BOARD_RT_PRIORITY)
 
     def _read(self, path: Path):
         try:

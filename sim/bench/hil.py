@@ -26,6 +26,7 @@ import logging
 import math
 import os
 import queue
+import re
 import shutil
 import subprocess
 import sys
@@ -67,6 +68,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def add_pin_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-pin", action="store_true",
                    help="do not pin the onboard service to its own core (default: pinned, as on the Jetson)")
+    p.add_argument("--no-realtime", action="store_true",
+                   help="run the service and the sim as SCHED_OTHER (default: SCHED_RR where permitted, "
+                        "the service above the sim; reported under 'realtime')")
 
 
 # ------------------------------------------------------------------------ shared machinery
@@ -104,7 +108,8 @@ def pin_threads(proc, cpus: list[int], children: bool = True) -> int:
     return n
 
 
-def start_rig(workdir: Path, servo_board: str, pinned: bool = False) -> tuple[HilRig, dict]:
+def start_rig(workdir: Path, servo_board: str, pinned: bool = False,
+              realtime: bool = True) -> tuple[HilRig, dict]:
     """The rig as both benches fly it: NMPC, Zenoh, a big sim battery. Started; close() it.
     ``pinned``: the onboard service on its own core (its ``[service] cpu_affinity``), the sim,
     the servo board and this bench on the others. Returns the rig and what was pinned."""
@@ -114,7 +119,8 @@ def start_rig(workdir: Path, servo_board: str, pinned: bool = False) -> tuple[Hi
     # RigConfig.pinned puts the service on split[0] (its [service] cpu_affinity) and the sim with
     # its servo board on split[1]; this bench joins them there below.
     rig = HilRig(RigConfig(workdir=workdir, vehicle_id=VEHICLE_ID, servo_board=servo_board, controller="nmpc",
-                           sim={"battery": {"capacity_mah": BENCH_BATTERY_MAH}}, pinned=bool(split)))
+                           sim={"battery": {"capacity_mah": BENCH_BATTERY_MAH}}, pinned=bool(split),
+                           realtime=realtime))
     try:
         rig.start()
     except BaseException:
@@ -128,7 +134,21 @@ def start_rig(workdir: Path, servo_board: str, pinned: bool = False) -> tuple[Hi
         except Exception:  # noqa: BLE001 - psutil races with exiting processes
             onboard_cpus = None
         pin = {"pinned": onboard_cpus == split[0], "onboard_cpus": onboard_cpus, "others_cpus": split[1]}
+    # the scheduling the rig asked for (RigConfig.realtime) and what the service says it got (its
+    # "process: CPUs 1, rr priority 50" line at start)
+    got = re.findall(r"process: (CPUs [^\n]*)", rig.service.output(20000))
+    pin["realtime"] = {**rig.realtime, "service_got": got[0].strip() if got else None}
     return rig, pin
+
+
+def realtime_summary(rt: dict) -> str:
+    """One line: what the rig asked of the scheduler and what the processes got."""
+    if not rt.get("asked"):
+        return "SCHED_OTHER (--no-realtime)"
+    if rt.get("refused"):
+        return f"SCHED_OTHER: real-time refused ({rt['refused']})"
+    return (f"SCHED_RR: service {rt.get('service_got')} (asked {rt['service_priority']}), "
+            f"sim {rt['sim_priority']}, servo board {rt['servo_board_priority']}")
 
 
 def board_kind(rig: HilRig) -> str:
@@ -461,7 +481,7 @@ def fly_on_rig(bench: str, args, fly: Callable, topics: tuple[str, ...], start_f
         update(0.0, f"bench {bench}: NMPC solver cache")
         ensure_solver()
         update(start_frac / 2, f"bench {bench}: starting the sim vehicle and the onboard service")
-        rig, pin = start_rig(workdir, args.servo_board, pinned)
+        rig, pin = start_rig(workdir, args.servo_board, pinned, realtime=not getattr(args, "no_realtime", False))
         try:
             with Operator(rig.zenoh_endpoint) as op:
                 sampler = ProcessSampler({"sim": rig.sim.ps(), "onboard": rig.service.ps(), "bench": this_process()},
@@ -561,6 +581,7 @@ def _table(r: dict) -> None:
     rows = [
         ["flight", f"{r['flight_s']:.1f} s, {r['mission']['outcome']}, board {r['servo_board']}, "
                    f"{'pinned: onboard on CPU ' + str(r['onboard_cpus']) if r['pinned'] else 'not pinned'}"],
+        ["scheduling", realtime_summary(r.get("realtime") or {})],
         ["period median / p99 / max", f"{lp['period_ms']['median']:.3f} / {lp['period_ms']['p99']:.3f} / "
                                       f"{lp['period_ms']['max']:.3f} ms (std {lp['period_ms']['std']:.3f})"],
         ["|period - 10 ms| p99 / max", f"{lp['jitter_abs_ms']['p99']:.3f} / {lp['jitter_abs_ms']['max']:.3f} ms "
