@@ -45,9 +45,10 @@ firmware: apt
 	$(MAKE) -C firmware_servo
 
 # RINGROTOR_REQUIRE_SIMAVR=1: tests that need the real firmware under simavr fail (not skip) without it.
+# RINGROTOR_REQUIRE_REALTIME=1: a HIL rig refused SCHED_RR (sim/hil.py RigConfig.realtime) is an error.
 test: setup
 	@if [ -f firmware_servo/Makefile ]; then $(MAKE) -s -C firmware_servo all host; fi
-	RINGROTOR_REQUIRE_SIMAVR=1 $(PY) -m pytest $(PYTEST_ARGS)
+	RINGROTOR_REQUIRE_SIMAVR=1 RINGROTOR_REQUIRE_REALTIME=1 $(PY) -m pytest $(PYTEST_ARGS)
 
 demo: setup
 	@if [ -f firmware_servo/Makefile ]; then $(MAKE) -s -C firmware_servo all host; fi

@@ -152,8 +152,10 @@ class RigConfig:
     # sched_policy, as deploy/ringrotor-onboard.service runs it on the Jetson) above the sim and its
     # servo board (which stand in for an autopilot and an Arduino with CPUs of their own), both
     # above everything else on the machine. Refused (no CAP_SYS_NICE): both run as before, and
-    # rig.realtime says so.
-    realtime: bool = True
+    # rig.realtime says so. RINGROTOR_RIG_REALTIME=0 turns it off (e.g. a second job on the
+    # machine that must not compete with the first); under RINGROTOR_REQUIRE_REALTIME=1 (make test)
+    # a refusal is an error, so a run that did not get it cannot pass for one that did.
+    realtime: bool = field(default_factory=lambda: os.environ.get("RINGROTOR_RIG_REALTIME", "1") != "0")
 
 
 SERVICE_RT_PRIORITY = 50     # SCHED_RR priorities of the rig's processes (1-99)
@@ -261,6 +263,10 @@ class HilRig(StartedInContext):
         if c.realtime:
             _, refused = realtime_threads(self.sim.pid, SIM_RT_PRIORITY)
             if refused:
+                if os.environ.get("RINGROTOR_REQUIRE_REALTIME") == "1":
+                    raise RingRotorError(f"rig: real-time scheduling refused ({refused}) and "
+                                         "RINGROTOR_REQUIRE_REALTIME=1 (give the process CAP_SYS_NICE or "
+                                         "an RLIMIT_RTPRIO, or set RINGROTOR_RIG_REALTIME=0)")
                 log.warning("rig: real-time scheduling refused, the rig runs as SCHED_OTHER: %s", refused)
                 self.realtime["refused"] = refused
             else:

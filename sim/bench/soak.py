@@ -29,7 +29,8 @@ from onboard.interface.missionfile import load_mission_file
 from onboard.interface.validation import check_mission
 from sim.bench.common import print_table, results_dir
 from sim.bench.hil import (
-    Operator, add_pin_arguments, column, fly_on_rig, loop_figures, process_rows, report, wait_disarmed, warnings,
+    Operator, add_pin_arguments, column, fly_on_rig, loop_figures, process_rows, realtime_summary, report,
+    wait_disarmed, warnings,
 )
 from sim.hil import REPO_ROOT
 
@@ -202,6 +203,7 @@ def _table(r: dict) -> None:
     m, rc, lp = r["missions"], r["reconnects"], r["loop"]
     rows = [
         ["duration", f"{r['duration_s'] / 60:.1f} min, board {r['servo_board']}"],
+        ["scheduling", realtime_summary(r.get("realtime") or {})],
         ["missions completed / sent", f"{m['completed']} / {m['sent']} (failed {m['failed']}, aborted {m['aborted']}, "
                                       f"rejected {m['rejected']}, timeout {m['timeout']})"],
         ["deadline misses", f"{r['deadline_misses']['total']} of {r['deadline_misses']['steps']} steps "

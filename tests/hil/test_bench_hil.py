@@ -58,6 +58,16 @@ def check_processes(processes: dict) -> None:
         assert 10.0 < p["rss_mb_mean"] <= p["rss_mb_max"] < 2000.0, (name, p)
 
 
+
+def check_scheduling(rt: dict) -> None:
+    """The rig's SCHED_RR (sim/hil.py RigConfig.realtime) is reported, and what ran is what was
+    asked; under make test (RINGROTOR_REQUIRE_REALTIME=1) it must have run."""
+    assert set(rt) >= {"asked", "policy", "refused", "service_got"}, rt
+    if rt["asked"] and not rt["refused"]:
+        assert rt["policy"] == "rr" and rt["service_got"] and "rr priority" in rt["service_got"], rt
+    if os.environ.get("RINGROTOR_REQUIRE_REALTIME") == "1":
+        assert rt["policy"] == "rr", rt
+
 def test_that_the_quick_hil_bench_reports_a_100_hz_loop_and_its_latency(tmp_path):
     r = bench(tmp_path, "hil", "--duration-s", "15")
     assert r["mission"]["outcome"] == "completed"
@@ -80,6 +90,7 @@ def test_that_the_quick_hil_bench_reports_a_100_hz_loop_and_its_latency(tmp_path
     assert tr["source"] == "sim truth" and tr["covered"] > 0.98, tr
     assert tr["mean"] <= tr["max"] < MAX_TRACKING_M, tr
     assert r["servo_board"] in ("simavr", "shared-lib")   # the board that ran, never "auto"
+    check_scheduling(r["realtime"])
     assert not r["sim"]["crashed"]
     check_processes(r["processes"])
     assert r["service"]["fallback_steps"] == 0
@@ -96,6 +107,7 @@ def test_that_the_quick_soak_repeats_the_mission_and_reports_memory_over_time(tm
     assert set(r["reconnects"]) >= {"servo_link", "mavlink_not_connected_samples", "zenoh_telemetry_gaps",
                                     "zenoh_presence_lost", "gs_lost_events"}
     assert r["servo_board"] in ("simavr", "shared-lib")   # the board that ran, never "auto"
+    check_scheduling(r["realtime"])
     # the servo link was really watched: rows logged (1 Hz+) and no reconnect among them
     assert r["reconnects"]["servo_link_samples"] >= 20 and r["reconnects"]["servo_link"] == 0
     assert r["reconnects"]["zenoh_telemetry_gaps"] == 0
