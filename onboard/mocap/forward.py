@@ -73,6 +73,7 @@ class MocapForwarder:
         self.source = source if source is not None else open_source(cfg)
         self.monitor = MocapMonitor(cfg)
         self.on_good = on_good            # (sample, capture time, reset counter): the onboard fusion
+        self.fusion_stats: Callable[[], dict] | None = None   # its counters, in stats() ("fusion")
         self.latest: MocapSample | None = None
         self._cov = pose_covariance(cfg.pos_std_m, cfg.att_std_rad)
         self._lock = threading.Lock()
@@ -121,6 +122,8 @@ class MocapForwarder:
         out = {**self.source.stats(), **self.monitor.stats(), "forwarded": self.forwarded,
                "not_synced": self.not_synced, "send_errors": self.send_errors,
                "timesync": self.link.timesync.stats(), "state_source": self.cfg.state_source}
+        if self.fusion_stats is not None:
+            out["fusion"] = self.fusion_stats()
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
 
     def close(self) -> None:

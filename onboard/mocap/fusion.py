@@ -20,8 +20,12 @@ Position and velocity: one Kalman filter per ENU axis, states ``[p, v, c]``:
 Every mocap position enters at its **capture time** (the mocap system's frame clock mapped onto
 ours, minus its own latency: :class:`onboard.mocap.forward.MocapForwarder` computes it), not at
 its arrival: the filter's state lives at the newest capture time, and :meth:`output` predicts
-it to the time asked (the frame's arrival, a few ms later) with the IMU samples received since,
-as EKF2's output predictor does. The three axes share one covariance (same model, same
+it to the time asked (the frame's arrival, a few ms later; at most ``max_predict_s``) with the
+IMU samples received since, as EKF2's output predictor does. The interval between two frames
+is the cameras' own: their frame numbers over the capture rate (:class:`FrameClock`), exact on
+a real system, and the only clock that stays right when a simulator falls behind real time
+(its frames then arrive, and are stamped, late and bunched, but are still one capture period
+apart in the vehicle's time). The three axes share one covariance (same model, same
 measurement times and noise).
 
 Attitude: the newest mocap attitude (at its capture time), turned forward to the time asked
@@ -53,7 +57,7 @@ class FusionTuning:
     bias_std_m_s2: float = 0.5            # IMU: initial bias uncertainty
     imu_timeout_s: float = 0.1            # no IMU sample this long: constant-acceleration model
     max_gap_s: float = 0.5                # mocap frames further apart: the filter restarts
-    max_predict_s: float = 0.1            # output never predicted further than this past a frame
+    max_predict_s: float = 0.03           # output predicted at most this far past a frame's capture
     use_accel: bool = False               # the accelerometer as input (else the gyro only)
 
     def __post_init__(self):
@@ -62,6 +66,31 @@ class FusionTuning:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"fusion {name} must be finite and > 0, got {v!r}")
+
+
+class FrameClock:
+    """The capture interval between mocap frames from their frame numbers. ``rate_hz`` is the
+    streamed rate; a system streaming every k-th camera frame (QTM ``frequency:n`` below the
+    camera rate) numbers them k apart: k is learnt as the commonest step of the recent frames."""
+
+    def __init__(self, rate_hz: float, window: int = 64):
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+        self.rate_hz = float(rate_hz)
+        self._steps: collections.deque[int] = collections.deque(maxlen=window)
+        self._last: int | None = None
+
+    def interval_s(self, frame_number: int) -> float | None:
+        """Capture time since the previous frame; None for the first, or when the numbering did
+        not move forward (a restart of the mocap system)."""
+        last, self._last = self._last, int(frame_number)
+        if last is None or frame_number <= last:
+            self._steps.clear()
+            return None
+        step = int(frame_number) - last
+        self._steps.append(step)
+        k = collections.Counter(self._steps).most_common(1)[0][0]
+        return step / (k * self.rate_hz)
 
 
 @dataclass(frozen=True)
@@ -116,9 +145,10 @@ class MocapImuFilter:
         q = self._attitude_at(t_s)
         self._imu.append((t_s, rotmat_from_quat(q) @ f + GRAVITY_ENU_M_S2))
 
-    def add_mocap(self, t_capture_s: float, pos_enu_m, quat_wxyz=None) -> bool:
-        """Fuse one mocap frame taken at ``t_capture_s``. False if refused (older than the newest
-        fused frame, or not finite)."""
+    def add_mocap(self, t_capture_s: float, pos_enu_m, quat_wxyz=None, interval_s: float | None = None) -> bool:
+        """Fuse one mocap frame taken at ``t_capture_s``; ``interval_s``: the capture time since the
+        previous frame by the mocap's own count (:class:`FrameClock`; None: from the stamps).
+        False if refused (older than the newest fused frame, or not finite)."""
         z = np.asarray(pos_enu_m, dtype=float)
         if z.shape != (3,) or not np.all(np.isfinite(z)) or not math.isfinite(t_capture_s):
             self.rejected += 1
@@ -126,10 +156,14 @@ class MocapImuFilter:
         if self._t is not None and t_capture_s <= self._t:
             self.rejected += 1
             return False
-        if self._t is None or t_capture_s - self._t > self.tuning.max_gap_s:
+        dt = None
+        if self._t is not None:
+            dt = interval_s if interval_s is not None and interval_s > 0 else t_capture_s - self._t
+        if dt is None or dt > self.tuning.max_gap_s:
             self._start(t_capture_s, z)
         else:
-            self._x, self._P = self._propagate(self._x, self._P, self._t, t_capture_s)
+            self._x, self._P = self._propagate(self._x, self._P, self._t, t_capture_s,
+                                               None if self.tuning.use_accel else dt)
             self._t = t_capture_s
             self._correct(z)
         if quat_wxyz is not None:
@@ -152,7 +186,7 @@ class MocapImuFilter:
         if self._t is None or self._quat is None:
             return None
         t = min(max(t_s, self._t), self._t + self.tuning.max_predict_s)
-        x, _ = self._propagate(self._x, None, self._t, t)
+        x, _ = self._propagate(self._x, None, self._t, t, None if self._imu_mode else t - self._t)
         return FusedState(t, x[:, 0].copy(), x[:, 1].copy(), self._attitude_at(t), self._gyro.copy(),
                           self._imu_mode)
 
@@ -192,9 +226,10 @@ class MocapImuFilter:
             t, a = ts, a_next
         yield t1 - t, a
 
-    def _propagate(self, x: np.ndarray, P: np.ndarray | None, t0: float, t1: float):
-        """State (and covariance, unless None) from t0 to t1. Switches model when the IMU
-        appears or stops, carrying the acceleration over so the velocity stays continuous."""
+    def _propagate(self, x: np.ndarray, P: np.ndarray | None, t0: float, t1: float, dt: float | None = None):
+        """State (and covariance, unless None) from t0 to t1 (over ``dt`` instead when given and
+        no IMU drives it). Switches model when the IMU appears or stops, carrying the
+        acceleration over so the velocity stays continuous."""
         tu = self.tuning
         x = x.copy()
         P = None if P is None else P.copy()
@@ -208,7 +243,8 @@ class MocapImuFilter:
                 x[:, 2] = self._last_u - x[:, 2]
                 P[2, 2] += 4.0
             self._imu_mode = imu_mode
-        for dt, a in self._segments(t0, t1):
+        segments = self._segments(t0, t1) if imu_mode or dt is None else [(dt, None)]
+        for dt, a in segments:
             if dt <= 0:
                 continue
             if imu_mode:
@@ -244,7 +280,7 @@ class MocapImuFilter:
 
     def _attitude_at(self, t: float) -> np.ndarray:
         q = self._quat
-        dt = t - self._quat_t
+        dt = min(t - self._quat_t, self.tuning.max_predict_s)
         if dt != 0.0 and math.isfinite(dt) and abs(dt) <= self.tuning.max_predict_s:
             q = quat_multiply(q, quat_from_rotvec(self._gyro * dt))
             q = q / np.linalg.norm(q)

@@ -23,7 +23,7 @@ import time
 from onboard.frames import frd_to_flu_vec
 from onboard.mocap.config import MocapSection
 from onboard.mocap.forward import MocapForwarder
-from onboard.mocap.fusion import FusionTuning, MocapImuFilter
+from onboard.mocap.fusion import FrameClock, FusionTuning, MocapImuFilter
 from onboard.mocap.source import MocapSample
 from onboard.service.ports import StateEstimate
 
@@ -36,10 +36,11 @@ class OnboardFusion:
     The state is stamped with the newest fused frame's arrival (predicted to that instant), so it
     ages by itself when the mocap stops."""
 
-    def __init__(self, tuning: FusionTuning | None = None):
+    def __init__(self, tuning: FusionTuning | None = None, rate_hz: float = 100.0):
         self._lock = threading.Lock()
         self._new = threading.Condition(self._lock)
         self.filter = MocapImuFilter(tuning)
+        self.frames = FrameClock(rate_hz)
         self._t_rx: float | None = None
         self._reset_counter: int | None = None
         self.imu_messages = 0
@@ -50,7 +51,8 @@ class OnboardFusion:
             if self._reset_counter is not None and reset_counter != self._reset_counter:
                 self.filter.reset()        # a jump: restart the track instead of fusing a step
             self._reset_counter = reset_counter
-            if self.filter.add_mocap(min(t_capture_s, s.t_rx_s), s.pos_enu_m, s.quat_wxyz):
+            interval = self.frames.interval_s(s.frame_number)
+            if self.filter.add_mocap(min(t_capture_s, s.t_rx_s), s.pos_enu_m, s.quat_wxyz, interval):
                 self._t_rx = s.t_rx_s
                 self._new.notify_all()
 
@@ -138,8 +140,6 @@ class MocapStatePort:
     def stats(self) -> dict:
         s = self._inner.stats()
         s["mocap"] = self._fwd.stats()
-        if self._fusion is not None:
-            s["mocap"]["fusion"] = self._fusion.stats()
         return s
 
 
@@ -147,10 +147,12 @@ def open_mocap(cfg: MocapSection, link, autopilot_port):
     """Start the mocap source and forwarder; return (forwarder, the port the loop should use)."""
     fusion = None
     if cfg.state_source == "onboard":
-        fusion = OnboardFusion(cfg.fusion_tuning())
+        fusion = OnboardFusion(cfg.fusion_tuning(), cfg.rate_hz)
         link.add_listener("HIGHRES_IMU", fusion.on_highres_imu)
         link.add_listener("ATTITUDE_QUATERNION", fusion.on_attitude_quaternion)
         link.add_state_listener(fusion.on_state)
     fwd = MocapForwarder(cfg, link, on_good=fusion.on_mocap if fusion is not None else None)
+    if fusion is not None:
+        fwd.fusion_stats = fusion.stats
     fwd.start()
     return fwd, MocapStatePort(autopilot_port, fwd, cfg, fusion)

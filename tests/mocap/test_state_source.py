@@ -82,6 +82,28 @@ def test_that_the_accelerometer_input_cuts_the_velocity_noise_and_learns_its_bia
     assert aided[-1][2].imu_aided and rms[1] < 0.5 * rms[0], rms
 
 
+def test_that_the_frame_numbers_time_the_filter_when_the_frames_come_late_and_bunched():
+    """A simulator behind real time: frames one capture period (10 ms) apart in the vehicle's time
+    are stamped 20 ms apart on ours, with a 0.3 s stall; the vehicle flies 1 m/s along x."""
+    from onboard.mocap.fusion import FrameClock, MocapImuFilter
+
+    def fly(use_numbers: bool) -> list[float]:
+        f, clock, t, vel = MocapImuFilter(), FrameClock(100.0), 0.0, []
+        for n in range(1, 200):
+            t += 0.3 if n == 100 else 0.02
+            interval = clock.interval_s(n)
+            f.add_mocap(t, [0.01 * n, 0.0, 1.0], Q0, interval if use_numbers else None)
+            vel.append(f.output(t).vel_enu_m_s[0])
+        return vel
+
+    by_numbers, by_stamps = fly(True), fly(False)
+    assert np.allclose(by_numbers[20:], 1.0, atol=0.01)
+    assert abs(by_stamps[90] - 0.5) < 0.05 and min(by_stamps[95:110]) < 0.2    # what the stamps alone give
+    clock = FrameClock(100.0)                       # every 2nd camera frame streamed (QTM frequency:100 at 200 Hz)
+    assert [clock.interval_s(n) for n in (2, 4, 6, 10, 12)] == [None, 0.01, 0.01, 0.02, 0.01]
+    assert clock.interval_s(3) is None              # the numbering went back: a restart
+
+
 def test_that_the_onboard_filter_refuses_old_frames_and_restarts_after_a_gap():
     from onboard.mocap.fusion import MocapImuFilter
 
