@@ -155,7 +155,7 @@ class RigConfig:
     # rig.realtime says so. RINGROTOR_RIG_REALTIME=0 turns it off (e.g. a second job on the
     # machine that must not compete with the first); under RINGROTOR_REQUIRE_REALTIME=1 (make test)
     # a refusal is an error, so a run that did not get it cannot pass for one that did.
-    realtime: bool = field(default_factory=lambda: os.environ.get("RINGROTOR_RIG_REALTIME", "1") != "0")
+    realtime: bool | None = None    # None: on unless RINGROTOR_RIG_REALTIME=0
 
 
 SERVICE_RT_PRIORITY = 50     # SCHED_RR priorities of the rig's processes (1-99)
@@ -201,6 +201,58 @@ def pin_split() -> tuple[list[int], list[int]] | None:
     return ([cpus[-1]], cpus[:-1]) if len(cpus) >= 2 else None
 
 
+class Placement:
+    """Where and how the rig's processes run (RigConfig.pinned / .realtime), for the HIL rig and
+    the test fixtures that start a sim and a service themselves: ``place_sim(pid)`` right after
+    the sim is spawned, ``service_table()`` into the service's config, ``settle_sim(pid)`` once
+    the sim has started its threads and its servo board. ``report`` says what was asked and got."""
+
+    def __init__(self, pinned: bool = True, realtime: bool | None = None):
+        if realtime is None:
+            realtime = os.environ.get("RINGROTOR_RIG_REALTIME", "1") != "0"
+        self.split = pin_split() if pinned else None
+        self.report: dict = {"asked": realtime, "policy": "other", "sim_priority": 0,
+                             "service_priority": 0, "servo_board_priority": 0, "refused": None}
+
+    @property
+    def realtime(self) -> bool:
+        return self.report["policy"] == "rr"
+
+    def place_sim(self, pid: int) -> None:
+        if self.split:   # before the sim starts its threads and the simavr host (they inherit it)
+            try:
+                os.sched_setaffinity(pid, self.split[1])
+            except OSError as exc:
+                log.warning("rig: the sim stays unpinned: %s", exc)
+        if not self.report["asked"]:
+            return
+        _, refused = realtime_threads(pid, SIM_RT_PRIORITY)
+        if refused:
+            if os.environ.get("RINGROTOR_REQUIRE_REALTIME") == "1":
+                raise RingRotorError(f"rig: real-time scheduling refused ({refused}) and "
+                                     "RINGROTOR_REQUIRE_REALTIME=1 (give the process CAP_SYS_NICE or "
+                                     "an RLIMIT_RTPRIO, or set RINGROTOR_RIG_REALTIME=0)")
+            log.warning("rig: real-time scheduling refused, the rig runs as SCHED_OTHER: %s", refused)
+            self.report["refused"] = refused
+        else:
+            self.report.update(policy="rr", sim_priority=SIM_RT_PRIORITY, service_priority=SERVICE_RT_PRIORITY,
+                               servo_board_priority=SERVO_BOARD_RT_PRIORITY)
+
+    def service_table(self) -> dict:
+        """The service's ``[service]`` table: its CPU (pinned) and SCHED_RR (granted to the sim)."""
+        table: dict = {}
+        if self.split:
+            table["cpu_affinity"] = self.split[0]
+        if self.realtime:
+            table.update(sched_policy="rr", sched_priority=SERVICE_RT_PRIORITY)
+        return table
+
+    def settle_sim(self, pid: int) -> None:
+        """The sim's threads and its servo board, made since place_sim (the board below the sim)."""
+        if self.realtime:
+            realtime_threads(pid, SIM_RT_PRIORITY, SERVO_BOARD_RT_PRIORITY)
+
+
 class HilRig(StartedInContext):
     """``with HilRig(RigConfig(...)) as rig: rig.gs("mission", "run", ...)``."""
 
@@ -216,9 +268,9 @@ class HilRig(StartedInContext):
         self.service_status_path = self.workdir / f"service_{cfg.vehicle_id}.json"
         self.truth_log_path = self.workdir / f"truth_{cfg.vehicle_id}.csv"   # the sim's true pose, for the judge
         self.log_dir = self.workdir / "logs"
+        self.placement = Placement(cfg.pinned, cfg.realtime)
         # what the rig asked of the scheduler and what it got (RigConfig.realtime), for every report
-        self.realtime: dict = {"asked": cfg.realtime, "policy": "other", "sim_priority": 0,
-                               "service_priority": 0, "servo_board_priority": 0, "refused": None}
+        self.realtime: dict = self.placement.report
 
     # ------------------------------------------------------------ lifecycle (with HilRig(...): sim.lifecycle)
     def _spawn(self, name: str, argv: list[str]) -> Proc:
@@ -254,24 +306,7 @@ class HilRig(StartedInContext):
             argv += ["--onboard-serial-baud", str(c.serial_baud), "--onboard-serial-link", str(tty_link)]
             mavlink_url = f"serial:{tty_link}:{c.serial_baud}"
         self.sim = self._spawn(f"sim_{c.vehicle_id}", argv)
-        split = pin_split() if c.pinned else None
-        if split:   # before the sim starts its threads and the simavr host (they inherit it)
-            try:
-                os.sched_setaffinity(self.sim.pid, split[1])
-            except OSError as exc:
-                log.warning("rig: the sim stays unpinned: %s", exc)
-        if c.realtime:
-            _, refused = realtime_threads(self.sim.pid, SIM_RT_PRIORITY)
-            if refused:
-                if os.environ.get("RINGROTOR_REQUIRE_REALTIME") == "1":
-                    raise RingRotorError(f"rig: real-time scheduling refused ({refused}) and "
-                                         "RINGROTOR_REQUIRE_REALTIME=1 (give the process CAP_SYS_NICE or "
-                                         "an RLIMIT_RTPRIO, or set RINGROTOR_RIG_REALTIME=0)")
-                log.warning("rig: real-time scheduling refused, the rig runs as SCHED_OTHER: %s", refused)
-                self.realtime["refused"] = refused
-            else:
-                self.realtime.update(policy="rr", sim_priority=SIM_RT_PRIORITY, service_priority=SERVICE_RT_PRIORITY,
-                                     servo_board_priority=SERVO_BOARD_RT_PRIORITY)
+        self.placement.place_sim(self.sim.pid)
         status = self._wait(lambda: self._read(self.sim_status_path), ready_timeout_s, "the sim vehicle", self.sim)
         if c.servo_board != "none":
             status = self._wait(lambda: (s := self._read(self.sim_status_path)) and s.get("servo_pty") and s,
@@ -293,11 +328,8 @@ class HilRig(StartedInContext):
                                     "body": status["mocap"]["body"], "rate_hz": status["mocap"]["rate_hz"],
                                     # the system's latency, as an operator takes it from QTM's specification
                                     "capture_latency_s": status["mocap"]["latency_s"]}
-        if split:
-            service_cfg["service"] = {"cpu_affinity": split[0]}
-        if self.realtime["policy"] == "rr":
-            service_cfg["service"] = {**service_cfg.get("service", {}), "sched_policy": "rr",
-                                      "sched_priority": SERVICE_RT_PRIORITY}
+        if self.placement.service_table():
+            service_cfg["service"] = self.placement.service_table()
         for key, value in c.service.items():   # merge tables one level deep
             if isinstance(value, dict) and isinstance(service_cfg.get(key), dict):
                 service_cfg[key] = {**service_cfg[key], **value}
@@ -321,8 +353,7 @@ class HilRig(StartedInContext):
         self.service = self._spawn(f"onboard_{c.vehicle_id}", argv)
         self._wait(lambda: "running (" in self.service.output(20000), ready_timeout_s + 60, "the onboard service",
                    self.service)
-        if self.realtime["policy"] == "rr":   # the sim's threads and its servo board, made since
-            realtime_threads(self.sim.pid, SIM_RT_PRIORITY, SERVO_BOARD_RT_PRIORITY)
+        self.placement.settle_sim(self.sim.pid)
 
     def _read(self, path: Path):
         try:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.hil import Proc, free_port as _free_port, toml_dump
+from sim.hil import Placement, Proc, free_port as _free_port, toml_dump
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -99,8 +99,11 @@ class SimVehicleHandle:
     """A running ``ringrotor-sim vehicle``: ports, status file, process."""
 
     def __init__(self, process: ManagedProcess, status_path: Path, onboard_port: int, gcs_port: int,
-                 config: dict, truth_path: Path):
+                 config: dict, truth_path: Path, placement: Placement):
         self.process = process
+        # the sim pinned and SCHED_RR as the HIL rig places it; a service the test starts takes
+        # placement.service_table() (its CPU and scheduling) and calls settle() once the board runs
+        self.placement = placement
         self.status_path = status_path
         self.truth_path = truth_path          # the sim's true pose (sim/truth_log.py), for judging tracking
         self.onboard_port = onboard_port      # where the sim sends onboard traffic (the test listens)
@@ -120,6 +123,10 @@ class SimVehicleHandle:
             st = self.status()
             return st if predicate(st) else None
         return wait_until(check, timeout_s, what, period_s=0.05)
+
+    def settle(self) -> None:
+        """The sim's later threads and its servo board placed too (after the board's pty is up)."""
+        self.placement.settle_sim(self.process.pid)
 
     def truth(self):
         """The sim's true trajectory so far (:class:`sim.truth_log.TruthTrack`)."""
@@ -173,7 +180,9 @@ def sim_vehicle(processes, tmp_path):
         if "mixer" not in cfg.get("autopilot", {}) and "--mixer" not in extra_args:
             argv += ["--mixer", "passthrough"]  # the tests' motor commands are per motor (px4-1.13 would mix them)
         proc = processes(f"sim_vehicle_{count}", argv, env)
-        handle = SimVehicleHandle(proc, status_path, onboard_port, gcs_port, cfg, truth_path)
+        placement = Placement()
+        placement.place_sim(proc.pid)
+        handle = SimVehicleHandle(proc, status_path, onboard_port, gcs_port, cfg, truth_path, placement)
 
         def ready():
             if not proc.alive():

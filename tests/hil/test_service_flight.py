@@ -51,8 +51,10 @@ def fly(sim_vehicle, processes, tmp_path, *, mission: str | None = None, offboar
     sim = sim_vehicle({"sim": {"servo_board": board, **(extra_sim or {})}, **tables}, estimate="ev")
     st = sim.wait_status(lambda s: s.get("servo_pty"), 20.0, "the servo board pty")
     assert st["servo_board"] == board, st["servo_board"]   # the board that runs, as the sim names it
+    sim.settle()
     cfg = {
         "schema_version": 1, "vehicle_id": "rr-test",
+        "service": sim.placement.service_table(),   # its own core and SCHED_RR, as the HIL rig runs it
         "mavlink": {"url": sim.onboard_url, "offboard_mode": offboard_mode, "connect_timeout_s": 10.0,
                     "px4_mixer": "passthrough", **(mavlink or {})},
         "servo": {"url": st["servo_pty"]},
@@ -70,7 +72,10 @@ def fly(sim_vehicle, processes, tmp_path, *, mission: str | None = None, offboar
     svc = processes("onboard", argv)
     wait_until(lambda: not svc.alive(), timeout_s + 30, "the onboard service to finish its mission", period_s=0.2)
     assert svc.proc.returncode == 0, svc.output()[-3000:]
-    return sim, json.loads(status.read_text()), sorted((tmp_path / "logs").glob("*.mcap"))[-1]
+    result = json.loads(status.read_text())
+    if sim.placement.realtime:   # the service ran as asked: its own core, SCHED_RR
+        assert result["process"]["sched_policy"] == "rr" and not result["process"]["refused"], result["process"]
+    return sim, result, sorted((tmp_path / "logs").glob("*.mcap"))[-1]
 
 
 @pytest.mark.simavr

@@ -1,0 +1,96 @@
+"""The HIL rig's placement (sim/hil.py Placement): the sim and its servo board get SCHED_RR where
+the system permits, the board below the sim; refused or turned off, it is said and nothing half-set."""
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+
+import pytest
+
+from sim.hil import SERVICE_RT_PRIORITY, SERVO_BOARD_RT_PRIORITY, SIM_RT_PRIORITY, Placement
+
+
+def rr_permitted() -> bool:
+    probe = subprocess.Popen(["sleep", "5"])
+    try:
+        os.sched_setscheduler(probe.pid, os.SCHED_RR, os.sched_param(1))
+        return True
+    except PermissionError:
+        return False
+    finally:
+        probe.kill()
+        probe.wait()
+
+
+def policy_of(pid: int) -> tuple[int, int]:
+    return os.sched_getscheduler(pid), os.sched_getparam(pid).sched_priority
+
+
+@pytest.fixture
+def fake_sim():
+    """A process standing in for the sim, with one child standing in for its servo board."""
+    proc = subprocess.Popen(["sh", "-c", "sleep 30 & wait"], start_new_session=True)
+    try:
+        yield proc
+    finally:
+        os.killpg(proc.pid, 9)
+        proc.wait()
+
+
+def child_of(pid: int, timeout_s: float = 5.0) -> int:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            kids = f.read().split()
+        if kids:
+            return int(kids[0])
+        time.sleep(0.01)
+    raise AssertionError("the stand-in sim started no child")
+
+
+def test_that_the_sim_gets_sched_rr_and_its_servo_board_a_lower_priority(fake_sim, monkeypatch):
+    monkeypatch.delenv("RINGROTOR_RIG_REALTIME", raising=False)
+    if not rr_permitted():
+        if os.environ.get("RINGROTOR_REQUIRE_REALTIME") == "1":
+            pytest.fail("SCHED_RR refused here, and make test requires it")
+        pytest.skip("SCHED_RR is not permitted on this machine")
+    board = child_of(fake_sim.pid)
+    place = Placement(pinned=False)
+    place.place_sim(fake_sim.pid)
+    assert place.realtime and place.report["refused"] is None
+    assert policy_of(fake_sim.pid) == (os.SCHED_RR, SIM_RT_PRIORITY)
+    place.settle_sim(fake_sim.pid)
+    assert policy_of(board) == (os.SCHED_RR, SERVO_BOARD_RT_PRIORITY)
+    assert policy_of(fake_sim.pid) == (os.SCHED_RR, SIM_RT_PRIORITY)
+    assert place.service_table() == {"sched_policy": "rr", "sched_priority": SERVICE_RT_PRIORITY}
+    assert SERVICE_RT_PRIORITY > SIM_RT_PRIORITY > SERVO_BOARD_RT_PRIORITY
+
+
+def test_that_rig_realtime_0_leaves_the_processes_as_they_were(fake_sim, monkeypatch):
+    monkeypatch.setenv("RINGROTOR_RIG_REALTIME", "0")
+    place = Placement(pinned=False)
+    place.place_sim(fake_sim.pid)
+    place.settle_sim(fake_sim.pid)
+    assert not place.realtime and place.report["asked"] is False
+    assert policy_of(fake_sim.pid)[0] == os.SCHED_OTHER
+    assert place.service_table() == {}
+
+
+def test_that_a_refusal_is_reported_or_under_require_realtime_raised(fake_sim, monkeypatch):
+    from onboard.errors import RingRotorError
+    import sim.hil as hil
+
+    def refuse(pid, priority, child_priority=None):
+        return 0, f"SCHED_RR {priority}: Operation not permitted"
+
+    monkeypatch.setattr(hil, "realtime_threads", refuse)
+    monkeypatch.delenv("RINGROTOR_RIG_REALTIME", raising=False)
+    monkeypatch.delenv("RINGROTOR_REQUIRE_REALTIME", raising=False)
+    place = Placement(pinned=False)
+    place.place_sim(fake_sim.pid)
+    assert not place.realtime and "not permitted" in place.report["refused"]
+    assert place.service_table() == {}
+    monkeypatch.setenv("RINGROTOR_REQUIRE_REALTIME", "1")
+    with pytest.raises(RingRotorError, match="RINGROTOR_REQUIRE_REALTIME"):
+        Placement(pinned=False).place_sim(fake_sim.pid)
