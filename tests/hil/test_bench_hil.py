@@ -13,18 +13,17 @@ from .conftest import REPO_ROOT
 
 pytestmark = pytest.mark.hil
 
-# Bounds. With the onboard service pinned to one core and the sim + simavr on the other (the
-# bench's default, as on the Jetson), on the idle machine by hand: `ringrotor-sim bench hil
-# --duration-s 30` missed 1.9 % of deadlines under issue 12's rule (a command > 5 ms after its
-# state), tracking 19 mm mean / 91 mm max against the sim's truth; this quick bench 6.6 %, 0.151 m;
-# the 0.5-min soak of hops 10.4 %. But inside a full fresh-clone CI run (2026-12-18 13:50) the same
-# quick bench missed 36 % and tracked to 0.68 m max (sim steps overrun 35 %, its step p99 11.8 ms):
-# the loop's figures still depend on the host's noise far more than they should (issues 12, 13
-# open). The bounds are set above that CI run, so they catch a loop that stops flying, not a
-# degraded one.
-MAX_MISS_FRACTION = 0.75
-MAX_SOAK_MISS_FRACTION = 0.75
-MAX_TRACKING_M = 1.2
+# Bounds: 2x the worst of 5 runs of each bench (2026-12-18, the rig pinned and SCHED_RR, on the
+# 2-core machine while two other jobs and a pytest run loaded it, load average 3-5):
+# `bench hil --duration-s 15`: misses 0.13 / 1.07 / 0.47 / 1.55 / 0.52 % (a command > 5 ms after
+# its state, or none within 15 ms), latency p99 3.7-5.3 ms, period median 10.00-10.03 ms (std
+# <= 1.0, |period - 10 ms| p99 <= 3.8 ms), tracking 18-19 mm mean / 94 mm max against the sim's
+# truth; `bench soak --minutes 0.5` of hops: misses 2.81 / 0.39 / 1.13 / 0.13 / 0.24 %.
+# Before the rig ran SCHED_RR, the same quick bench inside a full CI run missed 36 % (0.68 m max).
+MAX_MISS_FRACTION = 0.032
+MAX_SOAK_MISS_FRACTION = 0.057
+MAX_TRACKING_M = 0.19
+MAX_LATENCY_P99_MS = 10.6
 
 HOP = """schema_version = 1
 mission_id = "hop"
@@ -74,14 +73,14 @@ def test_that_the_quick_hil_bench_reports_a_100_hz_loop_and_its_latency(tmp_path
     assert 12.0 < r["flight_s"] < 45.0
     lp = r["loop"]
     assert lp["steps"] > 100 * 10
-    # the loop steps on the sim's 100 Hz states: their period is the sim's, which runs behind real
-    # time on its one pinned core beside the simavr board (measured 10.8-12.1 ms median)
-    assert 9.5 < lp["period_ms"]["median"] < 14.0
-    assert lp["period_ms"]["std"] < 5.0 and lp["jitter_abs_ms"]["p99"] < 25.0
+    # the loop steps on the sim's 100 Hz states: their period is the sim's, which keeps real time
+    # on its pinned core at SCHED_RR (measured 10.00-10.03 ms median)
+    assert 9.8 < lp["period_ms"]["median"] < 10.2
+    assert lp["period_ms"]["std"] < 2.0 and lp["jitter_abs_ms"]["p99"] < 7.6
     print(f"\n[bench hil] misses {lp['deadline_misses']} of {lp['steps']}, latency {lp['latency_ms']}, "
           f"tracking {r['tracking_error_m']}")
     assert 0 <= lp["deadline_misses"] < MAX_MISS_FRACTION * lp["steps"], (lp["deadline_misses"], lp["steps"])
-    assert 0.0 < lp["latency_ms"]["median"] <= lp["latency_ms"]["p99"] < 60.0
+    assert 0.0 < lp["latency_ms"]["median"] <= lp["latency_ms"]["p99"] < MAX_LATENCY_P99_MS
     assert 0.0 < lp["solve_ms"]["median"] < 10.0
     assert r["sim_state_age_ms"]["estimator_latency"] > 0
     assert r["sim_state_age_ms"]["delay_above_running_min"]["n"] > 50

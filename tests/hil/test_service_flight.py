@@ -15,14 +15,12 @@ from .conftest import to_toml, wait_until
 
 pytestmark = pytest.mark.hil
 
-# Tracking bounds, against the sim's truth (they were set against the service's estimate; on
-# this machine truth and estimate differ by the estimate's ~50 ms lag: 6 mm mean in hover-morph).
-# Measured on the idle machine with the rig pinned (service on one core, sim on the other):
-# built-in 11.9 mm mean / 81 mm max, each offboard mode 82 mm max. Inside a full CI run the HIL
-# bench tracked 4.5x worse than by hand (test_bench_hil.py), so these stay at what caught only a
-# flight that goes wrong (issues 12, 13 open): 3 cm / 15 cm is the goal.
-BUILTIN_MEAN_M, BUILTIN_MAX_M = 0.10, 0.60
-MODES_MAX_M = 0.50
+# Tracking bounds against the sim's truth: 2x the worst of 5 runs (2026-12-18, sim and service
+# pinned and SCHED_RR as the HIL rig runs them, the machine loaded by two other jobs): built-in
+# 11.2 / 11.4 / 11.2 / 16.4 / 11.8 mm mean, 74 / 76 / 76 / 175 / 88 mm max (the 175 mm: one run);
+# the offboard modes' hover-morph 70-90 mm max in both modes.
+BUILTIN_MEAN_M, BUILTIN_MAX_M = 0.033, 0.35
+MODES_MAX_M = 0.18
 CHANNELS = ("/state", "/reference", "/commands", "/thrusts", "/size", "/solver", "/links", "/events",
             "/payload", "/mission")
 

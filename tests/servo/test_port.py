@@ -50,7 +50,11 @@ def test_that_set_target_never_blocks_the_loop_and_the_size_converges(port):
                3.0, "converged to 0.35 m")
     stats = p.stats()
     assert stats["last_acked_target_m"] == pytest.approx(0.35) and stats["port"]["targets_requested"] == 1000
-    assert stats["port"]["targets_acked"] + stats["port"]["targets_superseded"] == 1000
+    # every request accounted for: sent and acked, or replaced by a newer one before it went out;
+    # a loaded machine may let one send time out (counted as failed; the next value goes out)
+    c = stats["port"]
+    assert c["targets_acked"] + c["targets_superseded"] + c["targets_failed"] + c["targets_rejected"] == 1000, c
+    assert c["targets_rejected"] == 0 and c["targets_failed"] <= 2, c
     assert stats["available"] and stats["state"] == "connected" and stats["board"]["watchdog_trips"] == 0
 
 
