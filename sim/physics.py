@@ -12,8 +12,9 @@ world ENU), rate_flu_rad_s] plus the four rotor speeds (rad/s).
   speed falls with the loaded battery voltage: t_max ∝ V^1.694 (Fast-Drone-250's fitted model).
   With ``rotor.lag = "thrust"`` (the ideal profile) each thrust follows one first-order lag.
 - Aerodynamics as RotorPy (Folk et al.) models them, per rotor at the local airspeed
-  v_j = v_B + ω × r_j: rotor drag H_j = −Ω_j diag(k_d, k_d, k_z) v_j (the z term is the induced
-  inflow), translational lift k_h (v_jx² + v_jy²), flapping moment −k_flap Ω_j (v_j × e_z);
+  v_j = v_B + ω × r_j (r_j: the prop disc, where the rotor's forces act, 47 mm under the COG):
+  rotor drag H_j = −Ω_j diag(k_d, k_d, k_z) v_j (the z term is the induced inflow), translational
+  lift k_h (v_jx² + v_jy²), flapping moment −k_flap Ω_j (v_j × e_z);
   quadratic frame drag −|v_B| C_D v_B; a thrust loss at S size that grows as the gaps close
   (blocked inflow); ground effect 1/(1 − (R/4z)²) per rotor (Cheeseman-Bennett, z ≥ R/2);
   a linear body drag −D v_B (the ideal profile's only drag).
@@ -214,7 +215,11 @@ class RealisticPlant(GroundContact):
         return min(1.0, max(0.0, (self.size_max_m - s) / (self.size_max_m - self.size_min_m)))
 
     def mass_properties(self, size_m: float | None = None):
-        """(mass, J (3x3 about the COG), COG (3,), dJ/dL (3x3), rotor hubs (4, 3)) at a size."""
+        """(mass, J (3x3 about the COG), COG (3,), dJ/dL (3x3), rotor hubs (4, 3)) at a size.
+
+        The hubs are where the rotors' forces act: the prop discs (``body.prop_z_m``, under the
+        motors), not the motor mounts: a rotor's thrust and its in-plane drag H act on the blades,
+        so the drag's pitching lever about the COG is the prop plane's depth (47 mm, not 27 mm)."""
         s = self.size_m if size_m is None else float(size_m)
         key = (s, id(self.payload))
         if self._mass_props_cache is not None and self._mass_props_cache[0] == key:
@@ -223,7 +228,7 @@ class RealisticPlant(GroundContact):
         mass, inertia, cog, dj = mass_properties_at(s, self.size_min_m, self.size_max_m, tr.mass_kg, tr.inertia_s,
                                                     tr.inertia_l, tr.cog_s_m, tr.cog_l_m, self.payload, tr.inertia_m)
         half = s / 2 - b.motor_inset_m
-        hubs = np.column_stack([CORNER_SIGNS * half, np.full(4, b.motor_z_m)]) + tr.motor_offset_m
+        hubs = np.column_stack([CORNER_SIGNS * half, np.full(4, b.prop_z_m)]) + tr.motor_offset_m
         out = (mass, inertia, cog, dj, hubs)
         self._mass_props_cache = (key, out)
         return out
@@ -290,7 +295,10 @@ class RealisticPlant(GroundContact):
             "yaw": self._spin * r.kappa_m,
             "ge": a.ground_effect, "radius": r.rotor_radius_m, "kh": a.translational_lift_k_h_kg_m,
             "kflap": a.flapping_k_flap_kg_m_rad,
-            "z_off": self.profile.body.hub_height_landed_m - self.config.ground_z_m,
+            # ground-effect height: unchanged by the hubs' move to the prop plane (the same heights as
+            # with the motor mounts as hubs; hub_height_landed_m is the calibrated offset)
+            "z_off": (self.profile.body.hub_height_landed_m - self.config.ground_z_m
+                      + self.profile.body.motor_z_m - self.profile.body.prop_z_m),
             "loss": 1.0 - a.thrust_loss_at_s_frac * self.closure(size_m),
             # plain-float copies for _xdot_fast
             "arms_f": [tuple(v) for v in arms.tolist()], "axes_f": [tuple(v) for v in self.truth.thrust_axes.tolist()],

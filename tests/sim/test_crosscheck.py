@@ -1,10 +1,13 @@
 """`ringrotor-sim bench crosscheck`: the realistic plant agrees with RotorPy, an independent physics.
 
-Goal (issue 10): within 2 cm and 2° after 5 s. Measured: open loop 1.0 mm / 0.012°, closed loop
-< 0.1 mm / 0.0001° (docs/sim.md). The bound here is 5 mm / 0.1°: open loop the vehicle is
-unstable (the drag-tilt coupling grows ~e^9 over 5 s), so integration differences alone stay
-below it with a 5x margin, while a wrench term modelled differently does not: doubling RotorPy's
-rotor drag coefficient moves the open-loop end point by far more (checked below).
+Goal (issue 10): within 2 cm and 2° after 5 s. Measured: open loop 5.7 mm / 0.12°, closed loop
+< 0.1 mm / 0.001° (docs/sim.md). The bound here is 15 mm / 0.3°: open loop the vehicle is
+unstable (the rotor drag acts at the prop discs, 47 mm under the COG, and tilts the vehicle
+further into a lateral velocity), so integration differences grow with it; they stay below the
+bound with a 2.5x margin, while a wrench term modelled differently does not: doubling RotorPy's
+rotor drag coefficient moves the open-loop end point by far more (checked below). (With the
+drag's lever at the motor mounts, 27 mm, the open-loop difference was 1.0 mm / 0.012° and the
+bound 5 mm / 0.1°.)
 """
 from __future__ import annotations
 
@@ -14,8 +17,8 @@ pytest.importorskip("rotorpy")
 
 from sim.bench import crosscheck as cc  # noqa: E402
 
-BOUND_POS_M = 0.005
-BOUND_ATT_DEG = 0.1
+BOUND_POS_M = 0.015
+BOUND_ATT_DEG = 0.3
 
 
 @pytest.fixture(scope="module")
