@@ -112,10 +112,6 @@ class Service:
             for problem in vision_fusion_problems(self.autopilot_info):
                 log.warning("mocap: the autopilot will not fuse the forwarded ODOMETRY: %s (docs/mocap.md)", problem)
 
-            if cfg.mocap.state_source == "onboard":
-                log.warning("mocap: state_source = \"onboard\" is not flight-ready: in HIL it tracked a morphing "
-                            "hop to 165 mm mean / 0.79 m max against the truth (12 mm / 82 mm in the built-in flight with the "
-                            "autopilot's estimate); use \"autopilot\" (docs/mocap.md)")
             self.mocap, self.autopilot = open_mocap(cfg.mocap, self.link, self.autopilot)
         if cfg.servo.enabled:
             from onboard.servo.port import open_servo_port
