@@ -42,10 +42,10 @@ def test_that_table3_writes_the_issue_keys_and_reports_the_profile(run):
 
 def test_that_the_nmpc_beats_both_paper_baselines_at_one_seed(run):
     """The paper's NMPC < PID and < LQR. (PID > LQR, the rest of Table III's ranking, does not
-    hold in this simulator: LQR is 14-22 % worse than PID at every speed, because the rotor
-    drag's nose-down moment (prop discs 47 mm under the COG) tilts the compliant PID into the
-    motion and cancels ~30 % of the drag, while the LQR's stiff attitude loop holds; with the
-    drag's lever at 0 PID > LQR at every speed. Measured in docs/sim.md.)"""
+    hold in this simulator: LQR is 15-24 % worse than PID at every speed over 10 seeds, because
+    the rotor drag's nose-down moment (prop discs 47 mm under the COG) tilts the compliant PID
+    into the motion and cancels ~30 % of the drag, while the LQR's stiff attitude loop holds;
+    with the drag's lever at 0, PID > LQR at every speed. Measured in docs/sim.md.)"""
     _, data = run
     avg = {r["controller"]: r["avg_m"]["mean"] for r in data["rows"]}
     assert avg["nmpc"] < 0.5 * min(avg["pid"], avg["lqr"]), avg
