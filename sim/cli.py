@@ -18,6 +18,7 @@ COMMANDS = {
         "soak": "sim.bench.soak:run|repeat HIL missions for N minutes: memory, CPU, misses, reconnects",
         "loop": "sim.bench.loop:run|the onboard control loop alone in real time: latency, step time, misses",
         "uart": "sim.bench.uart:run|the onboard link on a baud-shaped pty vs UDP: load %, latency",
+        "state-source": "sim.bench.state_source:run|the HIL morph hop on the onboard fusion vs the autopilot estimate: truth tracking",
         "mocap": "sim.bench.mocap:run|mocap → ODOMETRY → the autopilot's EV fusion: latency, estimate error",
         "gap": "sim.bench.gap:run|the paper's slot and hole over seeds, props included: collisions, clearance, tracking margin",
     },

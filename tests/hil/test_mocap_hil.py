@@ -227,33 +227,18 @@ def test_that_px4_1_13_with_its_default_aid_mask_does_not_fuse_the_vision(sim_ve
 # floor; the autopilot's estimate in the same runs: 19.5-22.7 mm mean, 92.8-94.7 mm max). The
 # first version of the fusion flew it at 221-724 mm mean, 0.62-2.7 m max. With the sim at ~50 %
 # of real time both state sources degrade past these bounds (docs/mocap.md).
-HOP = [{"type": "takeoff", "altitude_m": 1.0}, {"type": "morph", "size_m": 0.30},
-       {"type": "hold", "duration_s": 3.0}, {"type": "land"}]
 ONBOARD_HOP_MEAN_M, ONBOARD_HOP_MAX_M = 0.045, 0.19
 
 
 def test_that_the_onboard_fusion_flies_the_morph_hop_tracking_like_the_autopilot_estimate(tmp_path):
-    import numpy as np
+    from sim.bench.state_source import fly_hop    # ringrotor-sim bench state-source flies both sources
 
-    from onboard.service.flightlog import read_flight_log
-    from sim.truth_log import tracking_error_m
-
-    cfg = RigConfig(workdir=tmp_path / "rig", zenoh=False, servo_board="shared-lib",
-                    mission=_mission(tmp_path, "hop", HOP), exit_when_done=True, duration_s=120,
-                    service={"mocap": {"state_source": "onboard"}})
-    with HilRig(cfg) as rig:
-        rig.service.wait(200)
-        status, truth = rig.service_status(), rig.truth()
-        log = read_flight_log(rig.flight_logs()[-1])
-        final = rig.sim_status()
-    assert status["mission"] == "completed" and not final["crashed"] and final["on_ground"], status["mission"]
-    fusion = status["mocap"]["fusion"]
+    f = fly_hop(tmp_path, "onboard")
+    print(f"\n[onboard fusion] morph hop: truth tracking mean {f['tracking_mean_m'] * 1e3:.1f} mm, "
+          f"max {f['tracking_max_m'] * 1e3:.1f} mm; sim at {f['sim_speed']:.0%} of real time, truth log covers "
+          f"{f['truth_coverage']:.1%} of the flight")
+    assert f["mission"] == "completed" and not f["crashed"], f
+    fusion = f["fusion"]
     assert fusion["updates"] > 500 and fusion["rejected"] < 10 and not fusion["imu_aided"], fusion
-    flying = np.array([m.get("phase") == "flying" for m in log["/commands"].messages])
-    err = tracking_error_m(truth, log["/reference"].t_s, log["/reference"].array("pos_enu_m"))[flying]
-    rt = (truth.t_sim_s[-1] - truth.t_sim_s[0]) / (truth.t_mono_s[-1] - truth.t_mono_s[0])
-    print(f"\n[onboard fusion] morph hop: truth tracking mean {np.nanmean(err) * 1e3:.1f} mm, "
-          f"max {np.nanmax(err) * 1e3:.1f} mm; sim at {rt:.0%} of real time, truth log covers "
-          f"{np.isfinite(err).mean():.1%} of the flight")
-    assert np.isfinite(err).mean() > 0.97, "the truth log does not cover the flight (sim stalls over 0.1 s)"
-    assert np.nanmean(err) < ONBOARD_HOP_MEAN_M and np.nanmax(err) < ONBOARD_HOP_MAX_M, (np.nanmean(err), np.nanmax(err))
+    assert f["truth_coverage"] > 0.97, "the truth log does not cover the flight (sim stalls over 0.1 s)"
+    assert f["tracking_mean_m"] < ONBOARD_HOP_MEAN_M and f["tracking_max_m"] < ONBOARD_HOP_MAX_M, f
