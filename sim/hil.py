@@ -162,36 +162,43 @@ SERVICE_RT_PRIORITY = 50     # SCHED_RR priorities of the rig's processes (1-99)
 SIM_RT_PRIORITY = 40
 # The servo board under simavr below the sim: when it has fallen behind the wall clock it runs
 # flat out to catch up, and at the sim's own priority it would hold the core for a whole RR slice.
+# It may run on every CPU: below the sim and the service it only takes the time they leave, and
+# on the sim's core alone that was too little (the servo fell to half its speed, the grasp and
+# gap missions failed on the size lagging the plan).
 SERVO_BOARD_RT_PRIORITY = 30
 
 
-def realtime_threads(pid: int, priority: int, child_priority: int | None = None) -> tuple[int, str | None]:
-    """SCHED_RR ``priority`` for every thread of process ``pid``, ``child_priority`` for its
-    children's (None: leave them): threads and processes made later inherit it. Returns (threads
-    set, the refusal or None)."""
-    pids, done, refused = [(pid, priority)], 0, None
+def realtime_threads(pid: int, priority: int | None, child_priority: int | None = None,
+                     child_cpus: list[int] | None = None) -> tuple[int, str | None]:
+    """SCHED_RR ``priority`` for every thread of process ``pid`` (None: leave them), and
+    ``child_priority`` (None: leave them) with the CPUs ``child_cpus`` (None: leave them) for
+    its children's: threads and processes made later inherit it. Returns (threads set, the
+    refusal or None)."""
+    pids, done = [(pid, priority, None)], 0
     while pids:
-        p, prio = pids.pop()
-        param = os.sched_param(prio)
+        p, prio, cpus = pids.pop()
         try:
             tids = [int(t) for t in os.listdir(f"/proc/{p}/task")]
         except OSError:
             continue
         for tid in tids:
             try:
-                os.sched_setscheduler(tid, os.SCHED_RR, param)
-                done += 1
+                if cpus is not None:
+                    os.sched_setaffinity(tid, cpus)
+                if prio is not None:
+                    os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(prio))
+                    done += 1
             except PermissionError as exc:
                 return done, f"SCHED_RR {prio}: {exc.strerror}"
             except OSError:
                 pass      # the thread ended meanwhile
-            if child_priority is not None:
+            if child_priority is not None and p == pid:
                 try:
                     with open(f"/proc/{p}/task/{tid}/children") as f:
-                        pids += [(int(c), child_priority) for c in f.read().split()]
+                        pids += [(int(c), child_priority, child_cpus) for c in f.read().split()]
                 except OSError:
                     pass
-    return done, refused
+    return done, None
 
 
 def pin_split() -> tuple[list[int], list[int]] | None:
@@ -248,9 +255,10 @@ class Placement:
         return table
 
     def settle_sim(self, pid: int) -> None:
-        """The sim's threads and its servo board, made since place_sim (the board below the sim)."""
+        """The sim's servo board, started since place_sim: below the sim, on every CPU. (The sim's
+        own threads inherited place_sim's policy; its loop thread raised itself above them.)"""
         if self.realtime:
-            realtime_threads(pid, SIM_RT_PRIORITY, SERVO_BOARD_RT_PRIORITY)
+            realtime_threads(pid, None, SERVO_BOARD_RT_PRIORITY, sorted(os.sched_getaffinity(0)))
 
 
 class HilRig(StartedInContext):

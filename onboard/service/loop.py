@@ -40,6 +40,7 @@ from onboard.control.kernels import warm_up
 from onboard.model import VehicleModel
 from onboard.model.allocation import thrust_to_motor_command
 from onboard.service.outbox import Outbox
+from onboard.service.realtime import boost_this_thread, set_this_thread_priority
 from onboard.service.ports import AutopilotPort, ServoPort, StateEstimate, VehicleSnapshot
 
 log = logging.getLogger(__name__)
@@ -268,6 +269,7 @@ class ControlLoop:
         self.stop_when: Callable[[], bool] | None = None   # checked every 10 steps (e.g. "mission done")
         self._stop = threading.Event()
         self._commander_run = ports.commander or _thread_commander
+        self._boost: tuple[int, int] | None = None    # (priority before, after) while run() raised it
         self._commander = None
         self._commander_error: str | None = None
         self._stream_start: int | None = None
@@ -371,6 +373,12 @@ class ControlLoop:
         if cfg.outbox_threads:
             self._log_box.start()
             self._pub_box.start()
+        # Under SCHED_RR/FIFO this thread above the process's others (onboard/service/realtime.py),
+        # once they are started: they inherit the priority of the thread that makes them.
+        self._boost = boost_this_thread()
+        if self._boost is not None:
+            log.info("control loop thread at real-time priority %d, the process's other threads at %d",
+                     self._boost[1], self._boost[0])
         gc_was_enabled = gc.isenabled()
         switch_interval = sys.getswitchinterval()
         if cfg.manage_gc:
@@ -403,6 +411,8 @@ class ControlLoop:
                     self._collect()
         finally:
             self.phase = FlightPhase.STOPPED
+            if self._boost is not None:
+                set_this_thread_priority(self._boost[0])
             if cfg.manage_gc:
                 gc.unfreeze()
                 sys.setswitchinterval(switch_interval)
@@ -661,7 +671,7 @@ class ControlLoop:
         cfg = self.config
         if self.stats.setpoints_sent - self._stream_start >= cfg.setpoints_before_offboard:
             self._stream_start = None
-            self._commander = self._commander_run("commander", self._arm_and_offboard)
+            self._commander = self._command_thread("commander", self._arm_and_offboard)
         elif self.clock() - self._stream_start_t > cfg.stream_start_timeout_s:
             self._stream_start = None
             self._event(LoopEvent.FAULT, "could not start: the setpoint stream did not start")
@@ -683,7 +693,17 @@ class ControlLoop:
                 fn(timeout_s)
             except Exception as exc:  # noqa: BLE001
                 log.error("%s failed: %s", name, exc)
-        self._commander_run(name, work)
+        self._command_thread(name, work)
+
+    def _command_thread(self, name: str, fn: Callable[[], None]):
+        """``fn`` on a commander thread, at the process's priority (not the raised loop's)."""
+        base = self._boost[0] if self._boost is not None else None
+
+        def work():
+            if base is not None:
+                set_this_thread_priority(base)
+            fn()
+        return self._commander_run(name, work)
 
     def _on_dropout(self, now: float) -> None:
         if self._dropout_since is None:

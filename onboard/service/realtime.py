@@ -75,3 +75,41 @@ def apply_process_settings(cpu_affinity, sched_policy: str = "other", sched_prio
             res.refused.append(f"sched_policy {sched_policy} priority {sched_priority}: {exc}")
     res.affinity, res.policy, res.priority = current_settings()
     return res
+
+
+# A loop thread (the service's control loop, the sim's physics loop) raises itself this far above
+# the other threads of its process when the process runs SCHED_RR/FIFO. At one priority the
+# threads of a process do not preempt each other: a loop woken while another thread computes
+# waits until that one blocks (or its round-robin slice of 100 ms ends), and under the GIL even
+# its request for the lock waits for that.
+LOOP_PRIORITY_BOOST = 5
+
+
+def boost_this_thread(delta: int = LOOP_PRIORITY_BOOST) -> tuple[int, int] | None:
+    """Raise the calling thread's real-time priority by ``delta`` (capped at the maximum) when
+    it runs SCHED_RR or SCHED_FIFO. Returns (priority before, after), or None (not real-time, or
+    refused). Threads the caller makes later inherit the raised priority: lower them with
+    :func:`set_this_thread_priority`."""
+    if not hasattr(os, "sched_getscheduler"):
+        return None
+    policy = os.sched_getscheduler(0)
+    if policy not in (os.SCHED_RR, os.SCHED_FIFO):
+        return None
+    before = os.sched_getparam(0).sched_priority
+    after = min(os.sched_get_priority_max(policy), before + delta)
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(after))
+    except OSError as exc:
+        log.warning("thread priority %d -> %d refused: %s", before, after, exc)
+        return None
+    return before, after
+
+
+def set_this_thread_priority(priority: int) -> None:
+    """The calling thread's real-time priority (its policy kept); nothing when not real-time."""
+    if not hasattr(os, "sched_getscheduler") or os.sched_getscheduler(0) not in (os.SCHED_RR, os.SCHED_FIFO):
+        return
+    try:
+        os.sched_setscheduler(0, os.sched_getscheduler(0), os.sched_param(priority))
+    except OSError as exc:
+        log.warning("thread priority %d refused: %s", priority, exc)

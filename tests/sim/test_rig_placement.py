@@ -94,3 +94,34 @@ def test_that_a_refusal_is_reported_or_under_require_realtime_raised(fake_sim, m
     monkeypatch.setenv("RINGROTOR_REQUIRE_REALTIME", "1")
     with pytest.raises(RingRotorError, match="RINGROTOR_REQUIRE_REALTIME"):
         Placement(pinned=False).place_sim(fake_sim.pid)
+
+
+BOOST_PROBE = """
+import os, threading
+from onboard.service.realtime import boost_this_thread, set_this_thread_priority
+print(boost_this_thread())                       # SCHED_OTHER: nothing to raise
+os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(10))
+ready, go = threading.Event(), threading.Event()
+def helper():
+    ready.set(); go.wait(5)
+    print(os.sched_getparam(0).sched_priority)
+t = threading.Thread(target=helper); t.start(); ready.wait(5)
+print(boost_this_thread(5))
+print(os.sched_getparam(0).sched_priority)
+go.set(); t.join(5)
+set_this_thread_priority(10)
+print(os.sched_getparam(0).sched_priority)
+"""
+
+
+def test_that_a_loop_thread_raises_itself_above_its_process_threads_only_under_rr():
+    import sys
+
+    if not rr_permitted():
+        if os.environ.get("RINGROTOR_REQUIRE_REALTIME") == "1":
+            pytest.fail("SCHED_RR refused here, and make test requires it")
+        pytest.skip("SCHED_RR is not permitted on this machine")
+    out = subprocess.run([sys.executable, "-c", BOOST_PROBE], capture_output=True, text=True, timeout=60,
+                         check=True).stdout.split()
+    # not real-time: None; raised 10 -> 15 while the thread made before stays at 10; set back to 10
+    assert out == ["None", "(10,", "15)", "15", "10", "10"], out
