@@ -256,7 +256,9 @@ class Placement:
 
     def settle_sim(self, pid: int) -> None:
         """The sim's servo board, started since place_sim: below the sim, on every CPU. (The sim's
-        own threads inherited place_sim's policy; its loop thread raised itself above them.)"""
+        own threads inherited place_sim's policy, all at one priority: its physics loop raised
+        above its servo board's reader threads starved them whenever it overran, and the board's
+        size telemetry stopped for 0.65 s, which the grasp took for a contact.)"""
         if self.realtime:
             realtime_threads(pid, None, SERVO_BOARD_RT_PRIORITY, sorted(os.sched_getaffinity(0)))
 

@@ -257,23 +257,9 @@ class SimVehicle(StartedInContext):
 
     def run(self, duration_s: float | None = None) -> None:
         """Real-time loop until stop() (or a signal) or ``duration_s`` of sim time."""
-        from onboard.service.realtime import boost_this_thread, set_this_thread_priority
-
         status_every = max(1, int(round(self.cfg.sim.status_period_s / self.dt_s)))
         if self.status_file is not None:
             self._write_status()
-        # Run as SCHED_RR (the HIL rig's placement): the physics loop above the sim's own I/O
-        # threads (its servo board's readers), which would otherwise hold it off while they compute.
-        boost = boost_this_thread()
-        if boost is not None:
-            log.info("physics loop thread at real-time priority %d, the sim's other threads at %d", boost[1], boost[0])
-        try:
-            self._run(duration_s, status_every)
-        finally:
-            if boost is not None:
-                set_this_thread_priority(boost[0])
-
-    def _run(self, duration_s: float | None, status_every: int) -> None:
         t0 = time.monotonic()
         while not self._stop.is_set():
             if duration_s is not None and self.steps * self.dt_s >= duration_s:

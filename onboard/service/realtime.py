@@ -77,7 +77,7 @@ def apply_process_settings(cpu_affinity, sched_policy: str = "other", sched_prio
     return res
 
 
-# A loop thread (the service's control loop, the sim's physics loop) raises itself this far above
+# A loop thread (the service's control loop) raises itself this far above
 # the other threads of its process when the process runs SCHED_RR/FIFO. At one priority the
 # threads of a process do not preempt each other: a loop woken while another thread computes
 # waits until that one blocks (or its round-robin slice of 100 ms ends), and under the GIL even

@@ -43,8 +43,6 @@ ALLOWED_ONBOARD = {
     "onboard.interface.scene": None,
     "onboard.service.flightlog": None,           # sim/world_scene.py draws a flight log
     "onboard.clitools": None,                    # CLI plumbing (sim/cli.py)
-    # OS scheduling: the sim's physics loop raises its own thread's priority under SCHED_RR
-    "onboard.service.realtime": {"boost_this_thread", "set_this_thread_priority"},
 }
 FORBIDDEN = ("onboard.model", "onboard.control")
 
