@@ -37,6 +37,8 @@ class ExecutorConfig:
     contact_stall_frac: float = 0.25   # measured rate below this fraction of the servo model's
     contact_min_error_m: float = 0.012
     contact_confirm_s: float = 0.05
+    # the board's STATE comes at 50 Hz: older than 2.5 periods, the size is not known to have stalled
+    contact_max_telemetry_age_s: float = 0.05
     estimate_timeout_s: float = 3.0
     estimate_interim_s: float = 0.10   # then fly with the running estimate until it converges
     release_margin_m: float = 0.008

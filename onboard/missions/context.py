@@ -72,7 +72,8 @@ class ProgramContext:
         self.payload_contact_m: float | None = None      # the ring's size when it closed on it
         self.estimator: PayloadEstimator | None = None
         self.thrust_hist: deque[tuple[float, float]] = deque(maxlen=400)
-        self.size_hist: deque[tuple[float, float, float]] = deque(maxlen=100)
+        # (t, measured size, commanded size, age of the measurement)
+        self.size_hist: deque[tuple[float, float, float, float]] = deque(maxlen=100)
 
     def now(self) -> float:
         return self.snap.t_s if self.snap is not None else 0.0
@@ -80,7 +81,7 @@ class ProgramContext:
     def record(self, snap: VehicleSnapshot, size_target_m: float) -> None:
         """This period's commanded thrust and (measured, commanded) size, for the programs."""
         self.thrust_hist.append((snap.t_s, float(np.sum(snap.thrusts_n))))
-        self.size_hist.append((snap.t_s, float(snap.size_m), float(size_target_m)))
+        self.size_hist.append((snap.t_s, float(snap.size_m), float(size_target_m), float(snap.size_age_s)))
 
     def mean_thrust(self, window_s: float) -> float:
         t_now = self.now()

@@ -349,12 +349,14 @@ class ControlLoop:
         size = self.servo.measured_size_m() if self.servo is not None else None
         if size is not None and math.isfinite(size):
             self._size_m = float(np.clip(size, self.model.size_min_m, self.model.size_max_m))
+        age = self.servo.telemetry_age_s() if self.servo is not None else None
         payload = self.executor.payload() if self.executor is not None else None
         mass = self.model.at(self._size_m, payload).mass_kg if payload is not None else self.model.config.mass.total_kg
         return VehicleSnapshot(
             t_s=now,
             pos_enu_m=est.pos_enu_m, vel_enu_m_s=est.vel_enu_m_s, quat_wxyz=est.quat_wxyz,
             rate_flu_rad_s=est.rate_flu_rad_s, size_m=self._size_m,
+            size_age_s=age if age is not None else math.inf,
             size_target_m=self.executor.size_target_m() if self.executor is not None else self._size_m,
             servo_ok=self.servo.available() if self.servo is not None else False,
             on_ground=self.autopilot.on_ground(),

@@ -72,6 +72,10 @@ class ServoPortAdapter:
         sample = self._fresh_sample()
         return sample.state.size_m if sample is not None else None
 
+    def telemetry_age_s(self) -> float | None:
+        sample = self.link.latest_state()
+        return time.monotonic() - sample.rx_time_s if sample is not None else None
+
     def available(self) -> bool:
         if self.link.state is not ServoLinkState.CONNECTED:
             return False

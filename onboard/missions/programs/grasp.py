@@ -140,13 +140,17 @@ def grasp(ctx: ProgramContext, s: Grasp):
 
 
 def contact_detected(ctx: ProgramContext, snap: VehicleSnapshot, out: dict) -> bool:
-    """The size stalls above its target: measured rate far below the servo model's."""
+    """The size stalls above its target: measured rate far below the servo model's, on fresh
+    telemetry (a size that stopped coming in is not a size that stopped moving)."""
     cfg = ctx.cfg
     hist = [h for h in ctx.size_hist if h[0] >= snap.t_s - 0.08]
     if len(hist) < 4:
         return False
-    (t0, l0, _), (t1, l1, _) = hist[0], hist[-1]
-    err = np.mean([l - r for _, l, r in hist])  # > 0: the target is below the size
+    if max(h[3] for h in hist) > cfg.contact_max_telemetry_age_s:
+        out.pop("since", None)
+        return False
+    (t0, l0, _, _), (t1, l1, _, _) = hist[0], hist[-1]
+    err = np.mean([l - r for _, l, r, _ in hist])  # > 0: the target is below the size
     rate = (l0 - l1) / (t1 - t0)
     expected = err / cfg.servo.sigma_s
     if err > cfg.contact_min_error_m and rate < cfg.contact_stall_frac * expected:
