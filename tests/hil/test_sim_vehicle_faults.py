@@ -58,7 +58,11 @@ def test_that_a_50_ms_delay_raises_the_measured_state_latency_by_50_ms(sim_vehic
     rise_s = statistics.median(during) - statistics.median(before)
     print(f"delay 50 ms: state delay rose by {rise_s * 1000:.1f} ms")
     assert rise_s == pytest.approx(0.05, abs=0.008)
-    assert max(s.state_age_s for t, s in rows if 3.3 < t < 5.4) < 0.05   # still 100 Hz, only later
+    # still 100 Hz, only later: states keep coming every 10 ms. Judged on the 95th percentile of
+    # the age, sampled in this (not real-time) test process, whose own pauses (a full GC of the
+    # suite's heap) showed once as a 60 ms age in a clean CI run; a stall would still show.
+    ages = sorted(s.state_age_s for t, s in rows if 3.4 < t < 5.3)
+    assert len(ages) > 50 and ages[int(0.95 * len(ages))] < 0.03 and ages[-1] < 0.1, ages[-5:]
 
 
 def test_that_reordered_packets_never_move_the_state_back_in_time(sim_vehicle):
