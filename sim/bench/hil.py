@@ -505,6 +505,14 @@ def fly_on_rig(bench: str, args, fly: Callable, topics: tuple[str, ...], start_f
 
 def measure_flight(args, pinned: bool = True) -> dict:
     mission, estimate_s = flight_mission(args.duration_s)
+    from onboard.interface.validation import check_mission
+
+    # The service checks every mission against the vehicle's limits (endurance on one battery
+    # among them): say so before any process starts, not as "the vehicle never flew".
+    reasons, _ = check_mission(mission)
+    if reasons:
+        raise RingRotorError(f"--duration-s {args.duration_s:g}: the onboard service would refuse this one-mission "
+                             f"flight of ~{estimate_s:.0f} s: {'; '.join(reasons)} (longer runs: bench soak)")
     load_before = os.getloadavg()
     flown: dict = {}
 

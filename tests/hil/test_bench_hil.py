@@ -116,3 +116,10 @@ def test_that_the_quick_soak_repeats_the_mission_and_reports_memory_over_time(tm
     series = r["series"]["onboard"]
     assert len(series) >= 20 and series[0]["t_s"] < series[-1]["t_s"]
     assert r["sim"]["battery_remaining"] > 0.95   # the big sim battery: no mission runs it down
+
+
+def test_that_a_bench_flight_longer_than_one_battery_is_refused_up_front_with_the_reason():
+    proc = subprocess.run([sys.executable, "-m", "sim.cli", "bench", "hil", "--duration-s", "600", "--json"],
+                          cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stdout == "", (proc.returncode, proc.stdout[-500:])
+    assert "refuse" in proc.stderr and "battery" in proc.stderr and "bench soak" in proc.stderr, proc.stderr
