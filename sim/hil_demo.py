@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -29,6 +30,12 @@ EXPERIMENTS = (
      "missions/grasp_unknown_mass.toml", "sim/worlds/grasp_transport.toml", (0.0, 0.0, 0.0)),
 )
 BOX_TRUE_MASS_KG = 0.20   # the sim world's express box (onboard/interface/objects.toml)
+
+
+def view_command(log_path) -> str:
+    """The command that serves a recorded flight to Foxglove (docs/flightlog.md); the demo prints
+    it for each of its logs."""
+    return f"ringrotor-gs view --log {shlex.quote(str(log_path))}"
 
 
 def thrust_levels(log_path: Path) -> dict:
@@ -168,6 +175,12 @@ def run_hil_demo(args) -> int:
              "`make -C firmware_servo host` where libsimavr-dev is installed)"))
     print(f"plant profile: {profile}")
     print(f"summary: {out}; flight logs and plots under {workdir}")
+    logs = [(r["experiment"], r["log"]) for r in results if r.get("log")]
+    if logs:
+        print("see a flight in Foxglove (layout docs/foxglove_layout.json, docs/flightlog.md): run one of these, "
+              "then open the connection ws://127.0.0.1:8765")
+        for key, path in logs:
+            print(f"   {key}: {view_command(path)}")
     return 0 if all(r["ok"] for r in results) else 1
 
 

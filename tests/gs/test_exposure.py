@@ -47,3 +47,18 @@ def test_that_a_mavlink_udp_endpoint_off_loopback_needs_signing_and_serial_does_
     assert mavlink_problems("udpin:127.0.0.1:14540", signed=False) == []
     assert mavlink_problems("/dev/ttyTHS0", signed=False) == []
     assert assess(None, "udpout:10.0.0.2:14550", False, mavlink_allow_insecure=True).waived
+
+
+def test_that_the_example_config_the_jetson_install_puts_under_etc_is_the_secure_one():
+    """deploy/onboard.toml listens on every interface, so it passes only with TLS, mTLS and access
+    rules, and with nothing waived by allow_insecure."""
+    from onboard.comms.exposure import assess_service
+    from onboard.service.config import load_service_config, mavlink_service
+    from sim.hil import REPO_ROOT
+
+    path = REPO_ROOT / "deploy" / "onboard.toml"
+    cfg = load_service_config(path)
+    section, link_cfg = mavlink_service(cfg, path)
+    assert any(not is_loopback_host(ep.split("/", 1)[1].rsplit(":", 1)[0]) for ep in cfg.zenoh["listen"])
+    exposure = assess_service(cfg, section, link_cfg)
+    assert exposure.problems == () and exposure.waived == (), exposure

@@ -4,6 +4,7 @@ Foxglove's WebSocket protocol to a client of ours."""
 from __future__ import annotations
 
 import json
+import shlex
 import socket
 import subprocess
 import sys
@@ -15,6 +16,7 @@ import pytest
 
 from onboard.interface import foxglove as fx
 from sim.hil import REPO_ROOT, Proc, free_port
+from sim.hil_demo import view_command
 
 
 def test_that_the_committed_foxglove_schemas_are_derived_from_the_installed_sdk():
@@ -93,14 +95,17 @@ def _record(path, steps: int = 80) -> None:
         scene.event("fault", "a test fault")
 
 
-def test_that_view_log_serves_a_recorded_flight_with_foxglove_schemas_over_websocket(tmp_path):
+def test_that_view_log_as_make_demo_prints_it_serves_a_recorded_flight_with_foxglove_schemas(tmp_path):
     from groundstation.view.wsclient import FoxgloveClient
 
     log_path = tmp_path / "flight.mcap"
     _record(log_path)
     port = free_port(socket.SOCK_STREAM)
-    view = Proc("view", [sys.executable, "-m", "groundstation.cli", "view", "--log", str(log_path), "--port",
-                         str(port), "--speed", "1", "--world", "sim/worlds/hole_vertical.toml"], tmp_path / "view.log")
+    # the command `make demo` prints for its logs, as the installed `ringrotor-gs` would run it
+    prog, *demo_args = shlex.split(view_command(log_path))
+    assert prog == "ringrotor-gs"
+    view = Proc("view", [sys.executable, "-m", "groundstation.cli", *demo_args, "--port", str(port), "--speed", "1",
+                         "--world", "sim/worlds/hole_vertical.toml"], tmp_path / "view.log")
     got: dict[str, list] = {}
     try:
         deadline = time.monotonic() + 20

@@ -18,7 +18,7 @@ pytestmark = pytest.mark.hil
 
 UV = shutil.which("uv", path=str(Path(sys.executable).parent)) or shutil.which("uv")
 needs_uv = pytest.mark.skipif(UV is None, reason="uv is installed by the test extra")
-HEAVY_ONBOARD_MUST_NOT_HAVE = ("matplotlib", "psutil", "rich", "mavsdk")
+HEAVY_ONBOARD_MUST_NOT_HAVE = ("matplotlib", "psutil", "rich", "mavsdk", "rotorpy")   # plots, gs, sim
 HEAVY_GS_MUST_NOT_HAVE = ("casadi", "scipy", "pymavlink")
 
 
