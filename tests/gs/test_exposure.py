@@ -62,3 +62,18 @@ def test_that_the_example_config_the_jetson_install_puts_under_etc_is_the_secure
     assert any(not is_loopback_host(ep.split("/", 1)[1].rsplit(":", 1)[0]) for ep in cfg.zenoh["listen"])
     exposure = assess_service(cfg, section, link_cfg)
     assert exposure.problems == () and exposure.waived == (), exposure
+
+
+def test_that_the_router_refuses_a_plaintext_lan_listener_in_one_line():
+    import socket
+    import subprocess
+    import sys
+
+    from sim.hil import REPO_ROOT, free_port
+
+    endpoint = f"tcp/0.0.0.0:{free_port(socket.SOCK_STREAM)}"
+    res = subprocess.run([sys.executable, "-m", "groundstation.cli", "router", "--listen", endpoint], cwd=REPO_ROOT,
+                         capture_output=True, text=True, timeout=30)   # a router that starts runs until killed
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert res.stderr.count("\n") == 1 and endpoint in res.stderr and "plaintext" in res.stderr \
+        and "allow_insecure" in res.stderr, res.stderr
