@@ -63,7 +63,7 @@ class AeroCfg(_S):
     rotor_drag_k_d_kg_rad: NonNeg = 0.0
     induced_inflow_k_z_kg_rad: NonNeg = 0.0
     translational_lift_k_h_kg_m: NonNeg = 0.0
-    flapping_k_flap_kg_m_rad: NonNeg = 0.0
+    flapping_k_flap_kg_m_rad: float = 0.0     # signed: RotorPy's -k_flap Ω (v × e_z); < 0 pitches away from the airspeed (realistic.toml)
     frame_drag_c_d_n_s2_m2: Vec3 = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
     linear_drag_n_s_per_m: Vec3 = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])   # body FLU, f = -D v_B
     thrust_loss_at_s_frac: Frac = 0.0

@@ -40,12 +40,14 @@ def test_that_table3_writes_the_issue_keys_and_reports_the_profile(run):
         assert (root / png).stat().st_size > 10_000
 
 
-def test_that_the_nmpc_beats_both_paper_baselines_at_one_seed(run):
-    """The paper's NMPC < PID and < LQR. (PID > LQR, the rest of Table III's ranking, does not
-    hold in this simulator: LQR is 15-24 % worse than PID at every speed over 10 seeds, because
-    the rotor drag's nose-down moment (prop discs 47 mm under the COG) tilts the compliant PID
-    into the motion and cancels ~30 % of the drag, while the LQR's stiff attitude loop holds;
-    with the drag's lever at 0, PID > LQR at every speed. Measured in docs/sim.md.)"""
+def test_that_table3_ranks_pid_above_lqr_above_nmpc_at_one_seed(run):
+    """Table III's ranking, PID > LQR > NMPC, at seed 0 (1.5 m/s). It failed before the rotor's
+    blow-back moment (realistic.toml aero.flapping_k_flap_kg_m_rad < 0) was in the plant: the
+    rotor drag's nose-down moment (prop discs 47 mm under the COG) tilted the compliant PID into
+    the motion and cancelled ~30 % of the drag, so the stiff LQR was 15-24 % worse than PID.
+    The NMPC stays below half of either baseline (measured in docs/sim.md)."""
     _, data = run
     avg = {r["controller"]: r["avg_m"]["mean"] for r in data["rows"]}
+    assert avg["pid"] > 1.05 * avg["lqr"], avg
+    assert avg["lqr"] > avg["nmpc"], avg
     assert avg["nmpc"] < 0.5 * min(avg["pid"], avg["lqr"]), avg
