@@ -55,6 +55,7 @@ class ControlOutput:
     rate_cmd_flu_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))  # for "rates" mode
     collective_thrust_n: float = 0.0
     info: dict = field(default_factory=dict)
+    feedback_ms: float = 0.0                     # of solve_ms, what ran after the state was known (RTI feedback)
 
 
 class Controller(Protocol):

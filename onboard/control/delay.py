@@ -316,6 +316,7 @@ class DelayCompensatedController:
         self.shift_reference = shift_reference
         self.enabled = enabled
         self.name = inner.name
+        self._plan: tuple | None = None       # (t_now_s, t_apply_s, ref, stage_params) of prepare_at
 
     def __getattr__(self, name):          # inject_failure, solution, observer, ... of the inner one
         if name == "inner":
@@ -325,6 +326,7 @@ class DelayCompensatedController:
     def reset(self) -> None:
         self.inner.reset()
         self.compensator.reset()
+        self._plan = None
 
     def step(self, t_s: float, state: np.ndarray, ref: ReferenceWindow, stage_params: np.ndarray) -> ControlOutput:
         return self.step_at(t_s, t_s, state, ref, stage_params)
@@ -335,19 +337,62 @@ class DelayCompensatedController:
         t_now_s = max(t_now_s, t_state_s)
         if self.enabled:
             t_apply = comp.apply_time(t_state_s, t_now_s)
-            row = stage_params[0]
-            obs = getattr(self.inner, "observer", None)
-            if obs is not None and getattr(obs, "force_enu_n", None) is not None:
-                row = row.copy()
-                row[layout.SL_F_EXT] += obs.force_enu_n
-                row[layout.SL_TAU_EXT] += obs.torque_flu_nm
-            state = comp.predict(state, t_state_s, t_apply, row, t_now_s)
+            state = comp.predict(state, t_state_s, t_apply, self._model_row(stage_params), t_now_s)
             if self.shift_reference:
                 ref = shift_reference(ref, t_apply - t_now_s)
             t_step = t_apply
         else:
             t_step = t_now_s
         out = self.inner.step(t_step, state, ref, stage_params)
-        if out.status is not ControllerStatus.FAILED and np.all(np.isfinite(out.thrusts_n)):
-            comp.record_command(t_now_s + comp.send_latency_s, out.thrusts_n)   # a failed one is never sent
+        self._record(t_now_s, out)
         return out
+
+    # ------------------------------------------------------- the split step
+    def prepare_at(self, t_now_s: float, ref: ReferenceWindow, stage_params: np.ndarray) -> None:
+        """Prepare the step expected to start at ``t_now_s`` (``ref`` sampled then), before its
+        state is known: the command will act at the apply time of a step starting then, and the
+        inner controller prepares for that time (its :meth:`prepare`, if it has one; a
+        controller without one just steps in :meth:`feedback_at`)."""
+        comp = self.compensator
+        t_apply = comp.apply_time(t_now_s, t_now_s) if self.enabled else t_now_s
+        if self.enabled and self.shift_reference:
+            ref = shift_reference(ref, t_apply - t_now_s)
+        self._plan = (float(t_now_s), t_apply, ref, stage_params)
+        prepare = getattr(self.inner, "prepare", None)
+        if prepare is not None:
+            prepare(t_apply, ref, stage_params)
+
+    @property
+    def prepared_for_s(self) -> float | None:
+        """The step start :meth:`prepare_at` prepared for (None: nothing prepared)."""
+        return None if self._plan is None else self._plan[0]
+
+    def feedback_at(self, t_state_s: float, t_now_s: float, state: np.ndarray) -> ControlOutput:
+        """The prepared step (:meth:`prepare_at`), on ``state`` stamped ``t_state_s``, in a step
+        that started at ``t_now_s``: the state is predicted to the apply time prepared for (a
+        state that came early is predicted further), and the inner controller solves from it."""
+        if self._plan is None:
+            raise RuntimeError("feedback_at() without prepare_at()")
+        _, t_apply, ref, stage_params = self._plan
+        self._plan = None
+        comp = self.compensator
+        if self.enabled:
+            state = comp.predict(state, t_state_s, t_apply, self._model_row(stage_params), t_now_s)
+        feedback = getattr(self.inner, "feedback", None)
+        out = feedback(state) if feedback is not None else self.inner.step(t_apply, state, ref, stage_params)
+        self._record(t_now_s, out)
+        return out
+
+    def _model_row(self, stage_params: np.ndarray) -> np.ndarray:
+        """Stage 0's model with the inner controller's disturbance estimate, if it has one."""
+        row = stage_params[0]
+        obs = getattr(self.inner, "observer", None)
+        if obs is not None and getattr(obs, "force_enu_n", None) is not None:
+            row = row.copy()
+            row[layout.SL_F_EXT] += obs.force_enu_n
+            row[layout.SL_TAU_EXT] += obs.torque_flu_nm
+        return row
+
+    def _record(self, t_now_s: float, out: ControlOutput) -> None:
+        if out.status is not ControllerStatus.FAILED and np.all(np.isfinite(out.thrusts_n)):
+            self.compensator.record_command(t_now_s + self.compensator.send_latency_s, out.thrusts_n)  # a failed one is never sent

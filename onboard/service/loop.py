@@ -21,6 +21,7 @@ runs between steps, never inside one. Every time comes from the injected ``clock
 """
 from __future__ import annotations
 
+import dataclasses
 import enum
 import gc
 import logging
@@ -34,8 +35,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from onboard.control.base import ControllerStatus, ControlOutput
-from onboard.control.delay import DelayCompensatedController, DelayCompensator
+from onboard.control.base import ControllerStatus, ControlOutput, ReferenceWindow
+from onboard.control.delay import DelayCompensatedController, DelayCompensator, shift_reference
 from onboard.control.kernels import warm_up
 from onboard.model import VehicleModel
 from onboard.model.allocation import thrust_to_motor_command
@@ -90,6 +91,7 @@ class LoopConfig:
     deadline_s: float = 0.015              # no command for this long = a deadline miss
     step_budget_s: float = 0.003           # a predicted step starts this long before the deadline
     late_command_s: float = 0.005          # command sent later than this after its state = a miss
+    replan_after_s: float = 0.003          # a state this much later than the step prepared for: re-prepare
     state_timeout_s: float = 0.1           # no state for this long = dropout (streaming stops)
     command_timeout_s: float = 1.5         # arm / mode / land / kill, retries included
     low_battery_frac: float = 0.15
@@ -153,6 +155,17 @@ class ControlStack:
     fallback: object
     stage_params: object
     executor: object
+
+
+@dataclass
+class _Plan:
+    """A step prepared before its state came: for a step starting at ``t_now_s``."""
+
+    t_now_s: float
+    snap: object                 # the VehicleSnapshot the mission advanced on
+    ref: ReferenceWindow         # sampled at t_now_s
+    params: np.ndarray           # (N+1, N_PARAMS) stage parameters
+    flying: bool                 # the controller was prepared (FLYING)
 
 
 @dataclass
@@ -220,17 +233,21 @@ class LoopStats:
     late_commands: int = 0            # sent > late_command_s after their state
     command_gaps: int = 0             # > deadline_s between two commands while streaming
     predicted_steps: int = 0          # stepped on the predicted state (no new one in time)
+    unprepared_steps: int = 0         # flying steps with nothing prepared: the whole step after the state
+    replanned_steps: int = 0          # the state came > replan_after_s after the time prepared for
     fallback_steps: int = 0
     state_dropouts: int = 0
     setpoints_sent: int = 0
     gc_collections: int = 0
     keep: int = 20000
-    step_ms: Ring = None              # whole step (state in → command out, log posted)
+    step_ms: Ring = None              # whole step (state in → command out, log posted, next prepared)
+    prepare_ms: Ring = None           # of it, after the command went out (supervision, log, next step)
     period_ms: Ring = None            # between step starts
     latency_ms: Ring = None           # state receive → command sent (steps on a new state)
 
     def __post_init__(self):
         self.step_ms = self.step_ms or Ring(self.keep)
+        self.prepare_ms = self.prepare_ms or Ring(self.keep)
         self.period_ms = self.period_ms or Ring(self.keep)
         self.latency_ms = self.latency_ms or Ring(self.keep)
 
@@ -297,6 +314,7 @@ class ControlLoop:
         self._last_step_start: float | None = None
         self._tokens = 1.0
         self._stream_start_t = 0.0
+        self._plan: _Plan | None = None               # the next step, prepared after this one's command
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
@@ -478,8 +496,14 @@ class ControlLoop:
         self._last_sent = sent_at
 
     def _step(self, now: float, est: StateEstimate | None, predicted: bool) -> float | None:
-        """The step's work; returns when the command went out (None: nothing streamed)."""
+        """The step's work; returns when the command went out (None: nothing streamed).
+
+        Split as acados splits an RTI: the feedback (the state into a QP prepared beforehand,
+        solved, the command sent) runs first, and everything that does not need the new state
+        (supervision, the servo, the log, the mission's next reference, the next QP) after the
+        command is out, preparing the step expected one period later (:class:`_Plan`)."""
         fresh = est is not None and now - est.t_rx_s <= self.config.state_timeout_s
+        plan, self._plan = self._plan, None
         if self.phase in (FlightPhase.KILLED, FlightPhase.STOPPED):
             return None
         if not fresh:
@@ -498,12 +522,67 @@ class ControlLoop:
                 self._event(LoopEvent.LANDED, "the failsafe landing is over: disarmed")
                 self.phase = FlightPhase.IDLE
             return None
-        snap = self.vehicle_snapshot(now, est)
-        self._supervise(now, snap)
-        if self.phase in (FlightPhase.LANDING, FlightPhase.KILLED):
-            return None
-        ref = self.executor.reference(snap)
-        self.last_ref = ref
+        snap = None
+        flying = self.phase is FlightPhase.FLYING
+        if plan is not None and flying != plan.flying:
+            plan = None                       # prepared for another phase
+        late_s = now - plan.t_now_s if plan is not None else 0.0
+        if plan is not None and late_s > plan.ref.dt_s:
+            plan = None
+        elif plan is not None and late_s > self.config.replan_after_s:
+            # The state came later than the step was prepared for: the reference and the QP are
+            # moved to now (the mission is not advanced twice).
+            self.stats.replanned_steps += 1
+            plan = self._make_plan(now, plan.snap, ref=shift_reference(plan.ref, late_s))
+        if plan is None:
+            # Nothing prepared (the first step, after a gap, a phase change): the whole step now.
+            snap = self.vehicle_snapshot(now, est)
+            self._supervise(now, snap)
+            if self.phase in (FlightPhase.LANDING, FlightPhase.KILLED):
+                return None
+            flying = self.phase is FlightPhase.FLYING
+            if flying:
+                self.stats.unprepared_steps += 1
+            plan = self._make_plan(now, snap)
+        if flying:
+            out = self._control(now, est, plan)
+        else:
+            # On the ground (idle or arming): stream idle setpoints; the controllers do not run,
+            # so nothing winds up while the vehicle cannot move.
+            out = ControlOutput(thrusts_n=np.zeros(4))
+        self.last_output = out
+        self._send(out, idle=not flying)
+        sent_at = self.clock()
+        if flying:
+            self.compensator.mark_sent(sent_at)
+        self.stats.setpoints_sent += 1
+        # ---- the command is out: what does not need the next state
+        t_prep = self.clock()
+        if snap is None:
+            snap = self.vehicle_snapshot(now, est)
+            self._supervise(now, snap)
+        if self.phase is FlightPhase.STARTING:
+            self._start_when_streaming()
+        self._servo(now)
+        if flying:
+            self._check_motors(now, plan.params[0], out, est.quat_wxyz)
+        self._log(now, est, plan.ref, out, plan.params, predicted, sent_at)
+        if self.ports.telemetry is not None and now - self._last_telemetry >= self.config.telemetry_period_s:
+            self._last_telemetry = now
+            self._pub_box.post(self.ports.telemetry, TelemetrySample(snap, out, self.active_controller, plan.ref))
+        if self.phase in (FlightPhase.IDLE, FlightPhase.STARTING, FlightPhase.FLYING):
+            # the step expected one period on, on the newest state
+            t_next = now + self.config.period_s
+            self._plan = self._make_plan(t_next, dataclasses.replace(snap, t_s=t_next))
+        self.stats.prepare_ms.add((self.clock() - t_prep) * 1e3)
+        return sent_at
+
+    def _make_plan(self, t_now: float, snap, ref: ReferenceWindow | None = None) -> "_Plan":
+        """The reference, the model and (flying) the prepared controller of the step at ``t_now``
+        (``ref``: the reference already known for then; else the mission advances to it)."""
+        if ref is None:
+            ref = self.executor.reference(snap)
+            self.last_ref = ref
         payload = self.executor.payload()
         if payload is not self._payload_key:
             self._payload_key = payload
@@ -518,38 +597,23 @@ class ControlLoop:
                 self.controller.reset()
                 self.fallback.reset()
                 self._controllers_fresh = True
-                self._flying_since = now
-            self._inject_faults(now)
-            out = self._control(now, est, ref, params)
+                self._flying_since = t_now
+            self._inject_faults(t_now)
+            self._active().prepare_at(t_now, ref, params)
         else:
-            # On the ground (idle or arming): stream idle setpoints; the controllers do not run,
-            # so nothing winds up while the vehicle cannot move.
-            out = ControlOutput(thrusts_n=np.zeros(4))
             self._controllers_fresh = False
-        self.last_output = out
-        self._send(out, idle=not flying)
-        sent_at = self.clock()
-        if flying:
-            self.compensator.mark_sent(sent_at)
-        self.stats.setpoints_sent += 1
-        if self.phase is FlightPhase.STARTING:
-            self._start_when_streaming()
-        self._servo(now)
-        if flying:
-            self._check_motors(now, params[0], out, est.quat_wxyz)
-        self._log(now, est, ref, out, params, predicted, sent_at)
-        if self.ports.telemetry is not None and now - self._last_telemetry >= self.config.telemetry_period_s:
-            self._last_telemetry = now
-            self._pub_box.post(self.ports.telemetry, TelemetrySample(snap, out, self.active_controller, ref))
-        return sent_at
+        return _Plan(t_now, snap, ref, params, flying)
 
-    def _control(self, now, est, ref, params) -> ControlOutput:
+    def _active(self):
+        return self.controller if self.active_controller == self.controller.name else self.fallback
+
+    def _control(self, now, est, plan: "_Plan") -> ControlOutput:
         state = est.vector()
-        ctrl = self.controller if self.active_controller == self.controller.name else self.fallback
+        ctrl = self._active()
         if ctrl is self.fallback:
             self.stats.fallback_steps += 1
         try:
-            out = ctrl.step_at(est.t_rx_s, now, state, ref, params)
+            out = ctrl.feedback_at(est.t_rx_s, now, state)
             ok = out.status is not ControllerStatus.FAILED and np.all(np.isfinite(out.thrusts_n))
         except Exception as exc:  # noqa: BLE001 - any controller failure → fallback
             log.error("%s raised: %s", ctrl.name, exc)
@@ -562,7 +626,8 @@ class ControlLoop:
         self.active_controller = self.fallback.name
         self.fallback.inner.reset()           # its own state clean; the command history stays
         self._event(LoopEvent.FALLBACK, f"{self.controller.name} failed; {self.fallback.name} takes over")
-        out = self.fallback.step_at(est.t_rx_s, now, state, ref, params)
+        self.fallback.prepare_at(now, plan.ref, plan.params)
+        out = self.fallback.feedback_at(est.t_rx_s, now, state)
         self.stats.fallback_steps += 1
         return out
 

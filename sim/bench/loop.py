@@ -10,9 +10,10 @@ steps — free of the sim's own lateness. ``--pin CPU`` runs it on one core (as 
 runs on the Jetson), ``--fifo PRIORITY`` with SCHED_FIFO where permitted (both reported).
 
 The step is also broken down into its parts (``parts_ms``: the mission reference with the
-reference build, the stage parameters, the delay-compensated controller with its state
-prediction, the controller's own step and its solve), each timed around the call on the loop's
-own objects; what the step spends elsewhere (sending, logging hand-off, supervision) is the rest.
+reference build, the stage parameters, the controller's preparation with the QP build after the
+command, its feedback with the state prediction and the QP solve once the state is in), each
+timed around the call on the loop's own objects; what the step spends elsewhere (sending,
+logging hand-off, supervision) is the rest.
 """
 from __future__ import annotations
 
@@ -148,12 +149,13 @@ def measure(args) -> dict:
     parts = PartTimes()
     parts.wrap("reference (mission + build)", loop.executor, "reference")
     parts.wrap("stage parameters", loop.stage_params, "stage_params")
-    parts.wrap("controller (prediction + shift + step)", loop.controller, "step_at")
+    parts.wrap("controller preparation (after the command)", loop.controller, "prepare_at")
+    parts.wrap("controller feedback (state in → command)", loop.controller, "feedback_at")
     parts.wrap("state prediction", loop.compensator, "predict")
-    parts.wrap(f"{args.controller} step", stack.controller, "step")
     solver = getattr(stack.controller, "solver", None)
     if solver is not None:
-        parts.wrap(f"{args.controller} solve", solver, "solve")
+        parts.wrap(f"{args.controller} QP build (rti_prep)", solver, "prepare")
+        parts.wrap(f"{args.controller} QP solve", solver, "feedback")
     link.start()
     time.sleep(0.2)
     t0 = time.monotonic()
@@ -168,7 +170,9 @@ def measure(args) -> dict:
         "process": process.to_dict(),
         "loop": {"steps": st.steps, "deadline_misses": st.deadline_misses, "late_commands": st.late_commands,
                  "command_gaps": st.command_gaps, "predicted_steps": st.predicted_steps,
+                 "unprepared_steps": st.unprepared_steps, "replanned_steps": st.replanned_steps,
                  "latency_ms": distribution(lat), "step_ms": distribution(step),
+                 "after_command_ms": distribution(st.prepare_ms.values()),
                  "period_ms": distribution(st.period_ms.values()), "gc_collections": st.gc_collections},
         "parts_ms": {name: distribution(v) for name, v in parts.ms.items()},
         "machine": {"cpus": os.cpu_count(), "loadavg_1min": round(os.getloadavg()[0], 2)},
@@ -259,6 +263,8 @@ def run(args) -> int:
             ["deadline misses", f"{lp['deadline_misses']} ({100 * lp['deadline_misses'] / max(1, lp['steps']):.2f} %)"],
             ["latency median / p99", f"{lp['latency_ms']['median']:.3f} / {lp['latency_ms']['p99']:.3f} ms"],
             ["step median / p99", f"{lp['step_ms']['median']:.3f} / {lp['step_ms']['p99']:.3f} ms"],
+            ["of it after the command", f"{lp['after_command_ms']['median']:.3f} / {lp['after_command_ms']['p99']:.3f} ms"],
+            ["unprepared / re-prepared steps", f"{lp['unprepared_steps']} / {lp['replanned_steps']}"],
             ["machine load (1 min)", f"{result['machine']['loadavg_1min']} on {result['machine']['cpus']} CPUs"]]
     print_table(["metric", "value"], rows, title=f"control loop alone ({result['controller']})")
     step_median = lp["step_ms"]["median"] or 0.0
@@ -267,6 +273,6 @@ def run(args) -> int:
                  for name, d in result["parts_ms"].items() if d["n"]]
     print()
     print_table(["part of the step", "median / p99", "of the step median"], part_rows,
-                title="where the step goes (nested: the controller includes the prediction, the step its solve)")
+                title="where the step goes (nested: the feedback includes the prediction and the QP solve, the preparation the QP build)")
     print(f"\nwrote {out}")
     return 0

@@ -182,3 +182,30 @@ def test_that_the_config_loads_from_a_toml_section_and_names_bad_fields(tmp_path
     path.write_text("[nmpc]\nhorizon = 20\n")
     with pytest.raises(ConfigError, match="horizon"):
         NmpcConfig.from_toml(path)
+
+
+def test_that_a_step_prepared_before_its_state_commands_what_the_whole_step_does(test_config, vehicle):
+    """The RTI split (the service's loop prepares the QP after sending a command, solves it when
+    the state comes): the same thrusts as prepare + solve in one step, to rounding."""
+    cfg = test_config.replace(disturbance_observer=False)
+    whole, split = NmpcController(cfg, vehicle), NmpcController(cfg, vehicle)
+    plant = Plant(initial_size_m=L_SIZE, initial_pos_enu_m=(0.4, -0.2, 1.2))
+    provider = StageParamProvider(vehicle, mode="frozen")
+    ref = hover_window(vehicle, np.array([0.0, 0.0, 1.5]), L_SIZE)
+    with pytest.raises(RuntimeError):
+        split.feedback(plant.state().vector())        # nothing prepared
+    worst = 0.0
+    for i in range(150):
+        params = provider.stage_params(plant.state().size_m, ref.size_m)
+        split.prepare(i * 0.01, ref, params)          # before the state is known
+        st = plant.state()
+        a = whole.step(i * 0.01, st.vector(), ref, params)
+        b = split.feedback(st.vector())
+        assert a.status is b.status is ControllerStatus.OK
+        worst = max(worst, float(np.abs(a.thrusts_n - b.thrusts_n).max()))
+        assert 0.0 < b.feedback_ms <= b.solve_ms
+        plant.set_thrust_command_n(b.thrusts_n)
+        for _ in range(PLANT_STEPS_PER_CONTROL):
+            plant.step()
+    assert worst < 1e-9
+    assert np.linalg.norm(plant.state().pos_enu_m - [0.0, 0.0, 1.5]) < 0.1

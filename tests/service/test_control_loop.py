@@ -307,6 +307,22 @@ def test_that_steps_run_on_the_states_clock_with_predicted_steps_and_misses_coun
     assert rig.loop.compensator.last_horizon_s > 0.0
 
 
+def test_that_a_flying_nmpc_step_meets_a_qp_prepared_before_its_state_and_a_late_state_re_prepares_it():
+    rig = Rig(controller=lambda model, clock: make_controller("nmpc", model), replan_after_s=0.001)
+    fly_to_hover(rig)
+    st = rig.loop.stats
+    # Every flying step solved a QP built after the previous command, for the step one period on
+    # (the first one too: the switch to offboard is seen after a command, and prepared for).
+    assert st.unprepared_steps == 0 and st.replanned_steps == 0
+    assert rig.loop.controller.prepared_for_s == pytest.approx(rig.ap.latest_state().t_rx_s + STATE_PERIOD_S)
+    # The stream's phase jumps 2 ms late: that one step is re-prepared at its real time.
+    rig.ap.next_state_t += 0.002
+    _run_for(rig, 0.2)
+    assert st.replanned_steps == 1 and st.unprepared_steps == 0
+    assert st.deadline_misses == 0
+    assert abs(rig.ap.plant.state().pos_enu_m[2] - 0.6) < 0.1
+
+
 def test_that_states_faster_than_the_period_give_at_most_one_step_per_period():
     rig = Rig(state_period_s=1 / 120)
     _run_for(rig, 2.0)

@@ -56,7 +56,11 @@ class NmpcController:
 
     def reset(self) -> None:
         self._initialised = False
-        self._t_prev_s: float | None = None
+        self._t_prev_s: float | None = None     # the time of the last step solved
+        self._t_obs_s: float | None = None      # the stamp of the last state the observer took in
+        self._prepared: tuple[float, ReferenceWindow] | None = None
+        self._prepared_row: np.ndarray | None = None
+        self._unobserved: tuple | None = None   # (t_s, state, params row, command) of a split feedback
         self._degraded_steps = 0
         self.status = ControllerStatus.OK
         if self.observer is not None:
@@ -72,17 +76,29 @@ class NmpcController:
         return self.problem.split(self.solver.w_prev)
 
     def step(self, t_s: float, state: np.ndarray, ref: ReferenceWindow, stage_params: np.ndarray) -> ControlOutput:
+        """One whole step on ``state`` (stamped ``t_s``): the observer takes this state in, then
+        :meth:`prepare` and :meth:`feedback` run back to back."""
+        self._check(ref, stage_params)
+        self._observe(t_s, state, stage_params[0])
+        self.prepare(t_s, ref, stage_params)
+        return self.feedback(state, observe=False)
+
+    def prepare(self, t_s: float, ref: ReferenceWindow, stage_params: np.ndarray) -> None:
+        """The step's preparation, before its state is known: the reference and model of the
+        step at ``t_s`` (with the disturbance estimate so far) packed, and the QP built at the
+        previous solution shifted to ``t_s``. :meth:`feedback` then needs only the state.
+
+        The RTI split of acados (preparation / feedback phase): the service's loop prepares
+        the next step right after sending a command, so that a new state meets a ready QP."""
         pb, sol = self.problem, self.solver
         self._check(ref, stage_params)
-        # The warm start moves by the time that really elapsed since the last step (steps follow
-        # the state stream, not a fixed clock); the observer integrates over the same interval.
-        dt_meas = None if self._t_prev_s is None else t_s - self._t_prev_s
-        self._t_prev_s = float(t_s)
-        x0 = np.array(state, dtype=float)
-        if not self._initialised:
-            self._warm_start(x0, ref)
-        elif x0[6:10] @ sol.w_prev[6:10] < 0:   # keep q in the hemisphere of the horizon
-            x0[6:10] = -x0[6:10]
+        self._prepared = None
+        if self._unobserved is not None:         # the last feedback's state, for the estimate used now
+            t_obs, x_obs, row_obs, u_obs = self._unobserved
+            self._unobserved = None
+            self._observe(t_obs, x_obs, row_obs)
+            self.observer.commanded(u_obs)
+        self._prepared_row = stage_params[0]
         x_ref = self._x_ref
         x_ref[:, 0:3] = ref.pos_enu_m
         x_ref[:, 3:6] = ref.vel_enu_m_s
@@ -91,14 +107,37 @@ class NmpcController:
         u_ref = ref.thrusts_n[:pb.N]
         obs = self.observer
         if obs is not None:
-            obs.update(state, stage_params[0], dt_meas)
             stage_params = add_estimate(stage_params, obs.force_enu_n, obs.torque_flu_nm)
             x_ref[:, 6:10], u_ref = correct_reference(stage_params, ref.quat_wxyz, u_ref, obs.force_enu_n,
                                                       obs.torque_flu_nm, self.vehicle.spin_ccw,
                                                       self._u_lo, self._u_hi)
-        pb.pack_params(sol.params, x0, stage_params, x_ref, u_ref, dt_meas)
+        # The warm start moves by the time between the steps (they follow the state stream, not
+        # a fixed clock).
+        shift_s = None if self._t_prev_s is None else t_s - self._t_prev_s
+        pb.pack_params(sol.params, sol.params[:NX], stage_params, x_ref, u_ref, shift_s)
+        if self._initialised:
+            sol.prepare()                # else: the guess needs the state (feedback prepares)
+        self._prepared = (float(t_s), ref)
 
-        ok = sol.solve()
+    def feedback(self, state: np.ndarray, observe: bool = True) -> ControlOutput:
+        """The prepared step (:meth:`prepare`) solved from ``state``. ``observe``: the
+        disturbance observer takes this state in at the next :meth:`prepare` (the split loop:
+        nothing of it between the state and the command); :meth:`step` feeds it before
+        preparing instead."""
+        if self._prepared is None:
+            raise RuntimeError("NmpcController.feedback() without prepare()")
+        pb, sol = self.problem, self.solver
+        t_s, ref = self._prepared
+        self._prepared = None
+        self._t_prev_s = t_s
+        x0 = np.array(state, dtype=float)
+        if not self._initialised:
+            self._warm_start(x0, ref)
+            sol.params[:NX] = x0
+            sol.prepare()
+        elif x0[6:10] @ sol.w_prev[6:10] < 0:   # keep q in the hemisphere of the horizon
+            x0[6:10] = -x0[6:10]
+        ok = sol.feedback(x0)
         if self._inject_remaining > 0:
             self._inject_remaining -= 1
             ok = False
@@ -121,13 +160,18 @@ class NmpcController:
         if not np.all(np.isfinite(u0)):          # cannot happen with a finite guess; belt and braces
             u0 = np.clip(np.nan_to_num(ref.thrusts_n[0]), self._u_lo, self._u_hi)
             status = ControllerStatus.FAILED
+        obs = self.observer
         if obs is not None:
-            obs.commanded(u0)
+            if observe:                          # taken in at the next prepare(), off the state → command path
+                self._unobserved = (t_s, np.array(state, dtype=float), self._prepared_row, u0)
+            else:
+                obs.commanded(u0)
         x1 = pb.x_slice(1)
         return ControlOutput(
             thrusts_n=u0,
             status=status,
             solve_ms=sol.solve_s * 1e3,
+            feedback_ms=sol.feedback_s * 1e3,
             rate_cmd_flu_rad_s=w[x1.start + 10:x1.stop].copy(),   # predicted ω at t + dt_s
             collective_thrust_n=float(u0.sum()),
             info={"qp_iterations": sol.qp_iterations, "degraded_steps": self._degraded_steps,
@@ -136,6 +180,16 @@ class NmpcController:
         )
 
     # -------------------------------------------------------------- helpers
+    def _observe(self, t_s: float, state: np.ndarray, params_row: np.ndarray) -> None:
+        """The disturbance observer takes in ``state`` (stamped ``t_s``), over the time since the
+        state it took in before."""
+        obs = self.observer
+        if obs is None:
+            return
+        dt = None if self._t_obs_s is None else t_s - self._t_obs_s
+        self._t_obs_s = float(t_s)
+        obs.update(state, params_row, dt)
+
     def _warm_start(self, x0: np.ndarray, ref: ReferenceWindow) -> None:
         """Initial guess: the measured state held over the horizon, reference thrusts."""
         n = self.problem.N

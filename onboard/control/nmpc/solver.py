@@ -1,7 +1,9 @@
 """Hand-rolled Gauss-Newton real-time iteration: compiled linearisation + casadi's hpipm conic.
 
 Per call: ``rti_prep`` (generated C) shifts the previous solution by one control period and
-returns the QP in Δw; hpipm solves it; w = w_lin + Δw. Both Functions are evaluated through
+returns the QP in Δw; hpipm solves it; w = w_lin + Δw. The two halves can run apart, as in
+acados' RTI phases: :meth:`RtiSolver.prepare` before the state arrives (the measured state enters
+the QP only through stage 0's bounds), :meth:`RtiSolver.feedback` when it does. Both Functions are evaluated through
 casadi's zero-copy ``Function.buffer()`` on preallocated numpy arrays, so the hot path does no
 numpy↔DM conversion at all.
 """
@@ -59,7 +61,9 @@ class RtiSolver:
         self._qp_views_in = [memoryview(a) for a in self._qp_in]   # every argument bound: hpipm reads all
         self._qp_views_out = [memoryview(a) for a in self._qp_out]
         self.qp_iterations = 0
-        self.solve_s = 0.0
+        self.solve_s = 0.0       # prepare_s + feedback_s of the last solve
+        self.prepare_s = 0.0
+        self.feedback_s = 0.0
 
     def _qp_buffer(self):
         """A fresh buffer per solve (~15 µs): casadi 3.8.2's hpipm conic evaluated twice through
@@ -73,18 +77,40 @@ class RtiSolver:
 
     def solve(self) -> bool:
         """One RTI from :attr:`w_prev` with :attr:`params`. True if the QP converged and w is finite."""
+        self.prepare()
+        return self.feedback(None)
+
+    def prepare(self) -> None:
+        """The preparation phase: linearise at the shifted previous solution and build the QP
+        (``rti_prep``). It needs everything in :attr:`params` except the measured state x0,
+        which enters the QP only through the bounds of stage 0 (see :meth:`feedback`)."""
         t0 = time.perf_counter()
         self._prep_eval()
+        self.prepare_s = time.perf_counter() - t0
+
+    def feedback(self, x0: np.ndarray | None) -> bool:
+        """The feedback phase: put the measured state ``x0`` into the prepared QP (None: the x0
+        already in :attr:`params` when :meth:`prepare` ran) and solve it. True if the QP
+        converged and w is finite."""
+        t0 = time.perf_counter()
+        if x0 is not None:
+            nx = x0.shape[0]
+            self.params[:nx] = x0
+            lbx, ubx = self._prep_out[5], self._prep_out[6]
+            np.subtract(x0, self.w_lin[:nx], out=lbx[:nx])
+            ubx[:nx] = lbx[:nx]
         qp_buf, qp_eval = self._qp_buffer()
         try:
             qp_eval()
         except RuntimeError as exc:          # casadi rejects ill-posed data (NaN bounds) up front
-            self.solve_s = time.perf_counter() - t0
+            self.feedback_s = time.perf_counter() - t0
+            self.solve_s = self.prepare_s + self.feedback_s
             self.qp_iterations = 0
             log.debug("QP rejected: %s", exc)
             return False
         np.add(self.w_lin, self.dw, out=self.w)
-        self.solve_s = time.perf_counter() - t0
+        self.feedback_s = time.perf_counter() - t0
+        self.solve_s = self.prepare_s + self.feedback_s
         stats = qp_buf.stats()
         self.qp_iterations = stats.get("iter_count", 0)
         return bool(stats.get("success", False)) and math.isfinite(float(self.w.sum()))
