@@ -2,9 +2,11 @@
 
 The sim vehicle and the onboard service (NMPC, servo board under simavr where built) run as
 separate processes (sim/hil.py). The bench is the operator: it sends one mission over Zenoh —
-the built-in sequence, then repeated figure-8s while morphing, about ``--duration-s`` long — and
-samples CPU and memory of every process with psutil. The loop figures come from the flight log
-(/solver carries each step's period and latency) over the flying phase:
+the built-in sequence, then repeated figure-8s while morphing, about ``--duration-s`` long;
+longer than one battery's mission (the service refuses those; above ~90 s), as many successive
+missions of equal length as it takes, landing between them — and samples CPU and memory of
+every process with psutil. The loop figures come from the flight log (/solver carries each
+step's period and latency) over the flying phases:
 
 - loop period and jitter |period - 10 ms| (median, p99, max, std), deadline misses;
 - sensor-to-command latency: the service's state receive → command sent, and the sim-side
@@ -369,23 +371,36 @@ def read_topics(logs: list[Path], wanted) -> dict[str, list[dict]]:
     return out
 
 
-def loop_figures(solver: list[dict]) -> dict:
+def loop_figures(solver: list[dict], windows: list[tuple[float, float]] | None = None) -> dict:
     """Period, jitter, step, solve and latency distributions of /solver rows (ms); a step on the
-    predicted state (no new state in time) has no latency and is counted apart."""
+    predicted state (no new state in time) has no latency and is counted apart. ``windows``:
+    only the rows inside these (t0, t1) spans (the flying phases), misses counted in each."""
+    if windows is not None:
+        parts = [_in(solver, *w) for w in windows]
+        solver = [r for part in parts for r in part]
+        n_misses = sum(_misses(part) for part in parts)
+    else:
+        n_misses = _misses(solver)
     period = column(solver, "period_ms")
     period = period[np.isfinite(period)]
     dev = np.abs(period - PERIOD_MS)
-    misses = column(solver, "deadline_misses")
     return {
         "steps": len(solver),
         "predicted_steps": int(sum(bool(r.get("predicted")) for r in solver)),
         "period_ms": {**distribution(period), "std": float(np.std(period)) if period.size else None},
         "jitter_abs_ms": {**distribution(dev), "std": float(np.std(dev)) if dev.size else None},
-        "deadline_misses": int(np.nanmax(misses) - np.nanmin(misses)) if misses.size else 0,
+        "deadline_misses": n_misses,
         "step_ms": distribution(column(solver, "step_ms")),
         "solve_ms": distribution(x for x in column(solver, "solve_ms") if x > 0),
         "latency_ms": distribution(x for x in column(solver, "latency_ms") if math.isfinite(x)),
     }
+
+
+def _misses(rows: list[dict]) -> int:
+    """Deadline misses over consecutive /solver rows (each carries the running count)."""
+    misses = column(rows, "deadline_misses")
+    misses = misses[np.isfinite(misses)]
+    return int(misses.max() - misses.min()) if misses.size else 0
 
 
 def above_running_min(values: np.ndarray, window: int) -> np.ndarray:
@@ -422,12 +437,53 @@ def flight_mission(duration_s: float, mission_id: str = "bench-hil"):
     return mission, est(mission.steps)
 
 
+MAX_MISSIONS = 60
+
+
+def flight_missions(duration_s: float) -> list:
+    """[(mission, estimate_s)]: one :func:`flight_mission` about ``duration_s`` long when the
+    service would take it, else as few successive ones of equal length as it takes (each
+    within what the service accepts: the vehicle's endurance on one battery among its limits;
+    the bench's sim battery is big, and the vehicle lands and takes off again between them).
+    :class:`RingRotorError` with the service's reasons when not even short ones would do."""
+    from onboard.interface.validation import check_mission
+
+    reasons: list[str] = []
+    for n in range(1, MAX_MISSIONS + 1):
+        plan = [flight_mission(duration_s / n, "bench-hil" if n == 1 else f"bench-hil-{i + 1}")
+                for i in range(n)]
+        reasons = check_mission(plan[0][0])[0]
+        if not reasons:
+            return plan
+    raise RingRotorError(f"--duration-s {duration_s:g}: the onboard service would refuse even "
+                         f"{MAX_MISSIONS} missions of ~{plan[0][1]:.0f} s: {'; '.join(reasons)}")
+
+
 # ----------------------------------------------------------------------------- the bench
 def _flight_window(commands: list[dict]) -> tuple[float, float]:
     t = [m["t_s"] for m in commands if m.get("phase") == "flying"]
     if not t:
         raise RingRotorError("the vehicle never flew (no 'flying' phase in the flight log)")
     return t[0], t[-1]
+
+
+def flight_windows(commands: list[dict], gap_s: float = 0.5) -> list[tuple[float, float]]:
+    """The flying phases in the flight log: (first, last) command time of each run of 'flying'
+    commands (a break longer than ``gap_s``, on the ground between two missions, splits them)."""
+    t = [m["t_s"] for m in commands if m.get("phase") == "flying"]
+    if not t:
+        raise RingRotorError("the vehicle never flew (no 'flying' phase in the flight log)")
+    windows, start = [], t[0]
+    for a, b in zip(t, t[1:]):
+        if b - a > gap_s:
+            windows.append((start, a))
+            start = b
+    windows.append((start, t[-1]))
+    return windows
+
+
+def in_windows(rows: list[dict], windows: list[tuple[float, float]]) -> list[dict]:
+    return [r for w in windows for r in _in(rows, *w)]
 
 
 def _in(rows: list[dict], t0: float, t1: float) -> list[dict]:
@@ -504,38 +560,51 @@ def fly_on_rig(bench: str, args, fly: Callable, topics: tuple[str, ...], start_f
 
 
 def measure_flight(args, pinned: bool = True) -> dict:
-    mission, estimate_s = flight_mission(args.duration_s)
-    from onboard.interface.validation import check_mission
-
     # The service checks every mission against the vehicle's limits (endurance on one battery
-    # among them): say so before any process starts, not as "the vehicle never flew".
-    reasons, _ = check_mission(mission)
-    if reasons:
-        raise RingRotorError(f"--duration-s {args.duration_s:g}: the onboard service would refuse this one-mission "
-                             f"flight of ~{estimate_s:.0f} s: {'; '.join(reasons)} (longer runs: bench soak)")
+    # among them): a longer flight is flown as successive missions, planned before any process
+    # starts (and refused then, with the service's reasons, if even that cannot be).
+    plan = flight_missions(args.duration_s)
+    estimate_s = sum(e for _, e in plan)
     load_before = os.getloadavg()
-    flown: dict = {}
+    flights: list[dict] = []
 
     def fly(op, rig, update):
-        update(0.05, f"bench hil: flying {mission.mission_id} (~{estimate_s:.0f} s)")
-        flown["outcome"], flown["message"] = op.fly(mission, 2 * estimate_s + 60.0, lambda f: update(0.05 + 0.9 * f))
+        done_s = 0.0
+        for i, (mission, est) in enumerate(plan):
+            if i and not wait_disarmed(rig, 30.0):
+                flights.append({"mission_id": mission.mission_id, "outcome": "not_ready",
+                                "message": "vehicle still armed 30 s after the previous mission"})
+                break
+            label = f"mission {i + 1} of {len(plan)}, " if len(plan) > 1 else ""
+            update(0.05 + 0.9 * done_s / estimate_s, f"bench hil: flying {label}{mission.mission_id} (~{est:.0f} s)")
+            outcome, message = op.fly(mission, 2 * est + 60.0,
+                                      lambda f, d=done_s, e=est: update(0.05 + 0.9 * (d + f * e) / estimate_s))
+            flights.append({"mission_id": mission.mission_id, "outcome": outcome, "message": message})
+            done_s += est
+            if outcome != "completed":
+                break        # measuring on would not be the flight asked for
 
     run = fly_on_rig("hil", args, fly, ("/solver", "/commands", "/links", "/state", "/reference"), pinned=pinned)
-    outcome, message = flown["outcome"], flown["message"]
+    failed = next((f for f in flights if f["outcome"] != "completed"), None)
+    outcome = "completed" if failed is None and len(flights) == len(plan) else (failed or {}).get("outcome", "not_flown")
+    message = "" if failed is None else f"{failed['mission_id']}: {failed['message']}"
     kind, sampler, links, sim_status, status, logs, topics, truth = (
         run.kind, run.sampler, run.links, run.sim_status, run.status, run.logs, run.topics, run.truth)
-    t0, t1 = _flight_window(topics["/commands"])
-    delay_s = column([r["mavlink"] for r in _in(topics["/links"], t0, t1)], "state_delay_s")
+    windows = flight_windows(topics["/commands"])
+    t0, t1 = windows[0][0], windows[-1][1]
+    flying = sum(w1 - w0 for w0, w1 in windows)
+    delay_s = column([r["mavlink"] for r in in_windows(topics["/links"], windows)], "state_delay_s")
+    first = plan[0][0]
     return {
-        "bench": "hil", "duration_s_requested": args.duration_s, "flight_s": round(t1 - t0, 2),
-        "mission": {"id": mission.mission_id, "description": mission.description, "estimate_s": round(estimate_s, 1),
-                    "outcome": outcome, "message": message},
+        "bench": "hil", "duration_s_requested": args.duration_s, "flight_s": round(flying, 2),
+        "mission": {"id": first.mission_id, "description": first.description, "estimate_s": round(estimate_s, 1),
+                    "outcome": outcome, "message": message, "count": len(plan), "list": flights},
         "servo_board": kind, "controller": "nmpc", **run.pin,
-        "loop": loop_figures(_in(topics["/solver"], t0, t1)),
+        "loop": loop_figures(topics["/solver"], windows),
         "sim_state_age_ms": {"estimator_latency": 1e3 * EstimateCfg().latency_s,   # configured, constant
                              "delay_above_running_min": distribution(1e3 * above_running_min(delay_s, 20))},
-        "tracking_error_m": truth_tracking(truth, _in(topics["/reference"], t0, t1)),
-        "estimate_error_m": _tracking(_in(topics["/state"], t0, t1), _in(topics["/reference"], t0, t1)),
+        "tracking_error_m": truth_tracking(truth, in_windows(topics["/reference"], windows)),
+        "estimate_error_m": _tracking(in_windows(topics["/state"], windows), in_windows(topics["/reference"], windows)),
         "service": {k: status.get(k) for k in ("steps", "deadline_misses", "fallback_steps", "state_dropouts",
                                               "predicted_steps", "late_commands", "command_gaps", "dropped",
                                               "process")},
@@ -547,8 +616,8 @@ def measure_flight(args, pinned: bool = True) -> dict:
         "machine": {"cpus": os.cpu_count(), "loadavg_1min_before": round(load_before[0], 2),
                     "loadavg_1min_after": round(os.getloadavg()[0], 2)},
         "flight_log": str(logs[-1]),
-        "_samples": {"period_ms": column(_in(topics["/solver"], t0, t1), "period_ms"),
-                     "latency_ms": column(_in(topics["/solver"], t0, t1), "latency_ms")},
+        "_samples": {"period_ms": column(in_windows(topics["/solver"], windows), "period_ms"),
+                     "latency_ms": column(in_windows(topics["/solver"], windows), "latency_ms")},
     }
 
 
@@ -587,7 +656,8 @@ def plot(samples: dict, path: Path) -> Path:
 def _table(r: dict) -> None:
     lp = r["loop"]
     rows = [
-        ["flight", f"{r['flight_s']:.1f} s, {r['mission']['outcome']}, board {r['servo_board']}, "
+        ["flight", f"{r['flight_s']:.1f} s flying in {r['mission']['count']} mission(s), {r['mission']['outcome']}, "
+                   f"board {r['servo_board']}, "
                    f"{'pinned: onboard on CPU ' + str(r['onboard_cpus']) if r['pinned'] else 'not pinned'}"],
         ["scheduling", realtime_summary(r.get("realtime") or {})],
         ["period median / p99 / max", f"{lp['period_ms']['median']:.3f} / {lp['period_ms']['p99']:.3f} / "

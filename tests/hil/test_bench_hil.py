@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from .conftest import REPO_ROOT
@@ -118,8 +119,22 @@ def test_that_the_quick_soak_repeats_the_mission_and_reports_memory_over_time(tm
     assert r["sim"]["battery_remaining"] > 0.95   # the big sim battery: no mission runs it down
 
 
-def test_that_a_bench_flight_longer_than_one_battery_is_refused_up_front_with_the_reason():
-    proc = subprocess.run([sys.executable, "-m", "sim.cli", "bench", "hil", "--duration-s", "600", "--json"],
-                          cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and proc.stdout == "", (proc.returncode, proc.stdout[-500:])
-    assert "refuse" in proc.stderr and "battery" in proc.stderr and "bench soak" in proc.stderr, proc.stderr
+def test_that_a_bench_flight_longer_than_one_battery_is_planned_as_successive_missions_the_service_accepts():
+    """--duration-s 600 (issue 12's 10-minute flight): one mission that long is beyond the
+    vehicle's endurance, so the service would refuse it; the bench flies equal ones back to back."""
+    from onboard.interface.validation import check_mission
+    from sim.bench.hil import flight_missions, flight_windows
+
+    single = flight_missions(30.0)
+    assert len(single) == 1 and single[0][0].mission_id == "bench-hil"
+    plan = flight_missions(600.0)
+    assert len(plan) > 1
+    assert len({m.mission_id for m, _ in plan}) == len(plan)
+    for mission, estimate_s in plan:
+        reasons, est = check_mission(mission)
+        assert reasons == [] and est.duration_s == pytest.approx(estimate_s)
+    assert 600.0 <= sum(e for _, e in plan) <= 1.15 * 600.0
+    # ... and the loop figures come from the flying phases only, one window per mission.
+    rows = [{"t_s": t, "phase": "flying" if (1 <= t <= 3 or 5 <= t <= 6) else "idle"} for t in np.arange(0, 8, 0.01)]
+    w = flight_windows(rows)
+    assert len(w) == 2 and w[0][0] == pytest.approx(1.0) and w[1][1] == pytest.approx(6.0)
