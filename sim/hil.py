@@ -12,6 +12,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,16 +71,36 @@ def toml_dump(data: dict, prefix: str = "") -> str:
     return out
 
 
+def _die_with_parent(parent_pid: int):
+    """preexec_fn: the child gets SIGTERM when the process that started it dies, even by SIGKILL
+    (Linux prctl PR_SET_PDEATHSIG), so a bench or a test killed on a timeout leaves no rig
+    behind running at real-time priority. It shuts down as on any SIGTERM."""
+    def setup() -> None:
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)   # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            return                           # not Linux: the parent's stop() is all there is
+        if os.getppid() != parent_pid:       # the parent died before the prctl took
+            os.kill(os.getpid(), signal.SIGTERM)
+    return setup
+
+
 class Proc:
-    """A child process in its own group, output to a log file."""
+    """A child process in its own group, output to a log file; it ends when its parent dies
+    (:func:`_die_with_parent`). The parent is this process's main thread: PDEATHSIG follows the
+    thread that forks, so a rig started on a worker thread would end with that thread."""
 
     def __init__(self, name: str, argv: list[str], log_path: Path, env: dict | None = None,
                  cwd: Path | None = None):
         self.name = name
         self.log_path = log_path
         self._log = open(log_path, "wb")
+        on_main = threading.current_thread() is threading.main_thread()
         self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, cwd=cwd or REPO_ROOT,
-                                     env={**os.environ, **(env or {})}, start_new_session=True)
+                                     env={**os.environ, **(env or {})}, start_new_session=True,
+                                     preexec_fn=_die_with_parent(os.getpid()) if on_main else None)
 
     @property
     def pid(self) -> int:

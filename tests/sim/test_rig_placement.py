@@ -125,3 +125,45 @@ def test_that_a_loop_thread_raises_itself_above_its_process_threads_only_under_r
                          check=True).stdout.split()
     # not real-time: None; raised 10 -> 15 while the thread made before stays at 10; set back to 10
     assert out == ["None", "(10,", "15)", "15", "10", "10"], out
+
+
+def test_that_a_rig_process_ends_when_the_process_that_started_it_is_killed(tmp_path):
+    """A bench killed on a timeout (SIGKILL: no cleanup runs) must not leave its sim and service
+    running at real-time priority: they get SIGTERM when their parent dies."""
+    import signal
+    import sys
+
+    pid_file = tmp_path / "child.pid"
+    starter = subprocess.Popen([sys.executable, "-c", (
+        "import sys, time, pathlib\n"
+        "from sim.hil import Proc\n"
+        f"p = Proc('sleeper', [sys.executable, '-c', 'import time; time.sleep(60)'], pathlib.Path({str(tmp_path / 'log')!r}))\n"
+        f"pathlib.Path({str(pid_file)!r}).write_text(str(p.pid))\n"
+        "time.sleep(60)\n")])
+    try:
+        deadline = time.monotonic() + 20
+        while not pid_file.exists() or not pid_file.read_text():
+            assert time.monotonic() < deadline and starter.poll() is None, "the starter did not start its child"
+            time.sleep(0.05)
+        child = int(pid_file.read_text())
+        os.kill(child, 0)                          # running
+        starter.send_signal(signal.SIGKILL)
+        starter.wait(5)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            try:
+                os.kill(child, 0)
+            except ProcessLookupError:
+                break
+            try:                                   # reap it if it became ours (it is not: init has it)
+                os.waitpid(child, os.WNOHANG)
+            except ChildProcessError:
+                pass
+            time.sleep(0.05)
+        else:
+            os.kill(child, signal.SIGKILL)
+            pytest.fail("the child outlived its killed parent")
+    finally:
+        if starter.poll() is None:
+            starter.kill()
+            starter.wait(5)

@@ -64,6 +64,7 @@ class RtiSolver:
         self.solve_s = 0.0       # prepare_s + feedback_s of the last solve
         self.prepare_s = 0.0
         self.feedback_s = 0.0
+        self._qp_call = None     # the QP's buffer, made in prepare() (off the state → command path)
 
     def _qp_buffer(self):
         """A fresh buffer per solve (~15 µs): casadi 3.8.2's hpipm conic evaluated twice through
@@ -86,6 +87,7 @@ class RtiSolver:
         which enters the QP only through the bounds of stage 0 (see :meth:`feedback`)."""
         t0 = time.perf_counter()
         self._prep_eval()
+        self._qp_call = self._qp_buffer()
         self.prepare_s = time.perf_counter() - t0
 
     def feedback(self, x0: np.ndarray | None) -> bool:
@@ -99,7 +101,8 @@ class RtiSolver:
             lbx, ubx = self._prep_out[5], self._prep_out[6]
             np.subtract(x0, self.w_lin[:nx], out=lbx[:nx])
             ubx[:nx] = lbx[:nx]
-        qp_buf, qp_eval = self._qp_buffer()
+        qp_buf, qp_eval = self._qp_call if self._qp_call is not None else self._qp_buffer()
+        self._qp_call = None                 # one solve per buffer (see _qp_buffer)
         try:
             qp_eval()
         except RuntimeError as exc:          # casadi rejects ill-posed data (NaN bounds) up front
