@@ -33,6 +33,24 @@ def gap_yaw_offset_rad(step: CrossGap, yaw_rad: float) -> float:
     return (yaw_rad - ref + math.pi / 4) % (math.pi / 2) - math.pi / 4
 
 
+def gap_half_extent_m(limits: VehicleLimits, size_m: float, yaw_offset_rad: float = 0.0) -> float:
+    """How far the vehicle (rim and props, at ``size_m``) reaches from its centre along ANY axis
+    through the opening at any tilt: half the diagonal of its cross-section, the footprint (with
+    the yaw error, VehicleLimits.gap_footprint_m) by its height. Level and square to the axis it
+    is half the footprint; pitched, a corner of the rim leads."""
+    return math.hypot(limits.gap_footprint_m(size_m, yaw_offset_rad) / 2, limits.height_m / 2)
+
+
+def gap_clear_m(step: CrossGap, limits: VehicleLimits, size_m: float, speed_m_s: float,
+                yaw_offset_rad: float = 0.0) -> float:
+    """Distance from the opening's plane (along the normal) at which the vehicle's centre has the
+    whole vehicle clear of the wall: half the wall's thickness + the vehicle's half extent + the
+    per-side margin at the crossing speed. Before the plane: the pass size must be reached there
+    (the near face); past it: the ring may start to expand (the far face)."""
+    return (step.wall_thickness_m / 2 + gap_half_extent_m(limits, size_m, yaw_offset_rad)
+            + limits.gap_margin_per_side_m(speed_m_s))
+
+
 @dataclass(frozen=True)
 class GapChoice:
     """Pass size and crossing speed chosen from the expected tracking error (VehicleLimits)."""

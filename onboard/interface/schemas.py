@@ -209,6 +209,9 @@ class CrossGap(_Step, tag="cross_gap"):
     speed_m_s: float
     pass_size_m: float | None = None  # None: the largest size that clears the opening
     approach_m: float = 1.0  # distance before and after the opening's plane
+    # the wall's (or frame's) extent along the normal; the ring stays at the pass size until it
+    # has cleared the far face (onboard/interface/gaps.py gap_clear_m). Omitted: 0.10 m.
+    wall_thickness_m: float = 0.10
 
 
 class Grasp(_Step, tag="grasp"):

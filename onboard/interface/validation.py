@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 import msgspec
 
 from onboard.interface.catalogue import PayloadObject, default_catalogue
-from onboard.interface.gaps import choose_gap_crossing
+from onboard.interface.gaps import choose_gap_crossing, gap_clear_m, gap_half_extent_m
 from onboard.interface.limits import Geofence, VehicleLimits
 from onboard.interface.schemas import (
     MAX_MISSION_BYTES, Abort, CrossGap, Figure8, Goto, Grasp, Hold, Land, Mission, Morph, Release, Takeoff,
@@ -292,6 +292,15 @@ class _Checker:
             pass_size, speed = choice.pass_size_m, max(choice.speed_m_s, lim.gap_min_speed_m_s)
         elif pass_size is None:
             pass_size = lim.size_min_m
+        if not (math.isfinite(s.wall_thickness_m) and s.wall_thickness_m > 0):
+            self.bad(f"wall_thickness_m {s.wall_thickness_m:g} must be a positive number of metres")
+        elif math.isfinite(speed) and speed > 0 and pass_size is not None and math.isfinite(pass_size):
+            clear = gap_clear_m(s, lim, pass_size, speed)
+            if s.approach_m < clear:
+                self.bad(f"approach_m {s.approach_m:g} m ends the crossing before the vehicle is clear of the "
+                         f"{s.wall_thickness_m:g} m wall (needs {clear:.2f} m: half the wall, the vehicle's half "
+                         f"extent {gap_half_extent_m(lim, pass_size):.3f} m and the "
+                         f"{lim.gap_margin_per_side_m(speed) * 1000:.0f} mm margin)")
         entry = tuple(p - s.approach_m * k for p, k in zip(s.centre_enu_m, n))
         exit_ = tuple(p + s.approach_m * k for p, k in zip(s.centre_enu_m, n))
         self.in_fence("gap entry point", entry)

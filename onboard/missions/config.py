@@ -26,6 +26,12 @@ class ExecutorConfig:
     gap_ready_m: float = 0.35          # pass size reached this far before the plane (>= 0.3 m)
     gap_cruise_half_m: float = 0.45    # constant speed within this distance of the plane
     gap_max_acc_m_s2: float = 3.5
+    # the commit-point check (programs/gap.py): measured size against the servo model's prediction
+    # at the measurement's own time; only telemetry this fresh counts, taken in the window before
+    # the commit point (older than that at the commit point: brake, the size is not known)
+    gap_size_check_tol_m: float = 0.015
+    gap_size_max_age_s: float = 0.10
+    gap_size_check_window_s: float = 0.20
     vehicle_half_height_m: float = 0.04
     grasp_clear_m: float = 0.12        # ring top below the object's bottom on the approach
     grasp_min_approach_z_m: float = 0.30  # approach from above when below-approach is lower

@@ -70,6 +70,47 @@ class SizeSchedule:
         return max((r.start_s + r.duration_s for r in self.ramps), default=0.0)
 
 
+class PassSize:
+    """A gap crossing's size profile: the shrink to the pass size as planned; the expansion back
+    starts at its planned time AND not before :meth:`release` (the vehicle's estimate has cleared
+    the wall: a vehicle lagging its reference must not open the ring in the opening). Until
+    released the pass size is held, over the whole horizon."""
+
+    def __init__(self, size0_m: float, shrink: SizeRamp | None, expand: SizeRamp | None):
+        self.size0_m = float(size0_m)
+        self.shrink, self.expand = shrink, expand
+        self.released_s: float | None = None if expand is not None else 0.0
+
+    def release(self, t_s: float) -> None:
+        if self.released_s is None:
+            self.released_s = float(t_s)
+
+    @property
+    def expand_start_s(self) -> float:
+        """When the expansion starts (inf: not yet released; -inf: there is none)."""
+        if self.expand is None:
+            return -math.inf
+        return math.inf if self.released_s is None else max(self.expand.start_s, self.released_s)
+
+    @property
+    def end_time_s(self) -> float:
+        """When the profile has reached its end size (inf: the expansion is not released yet)."""
+        ends = [r.start_s + r.duration_s for r in (self.shrink,) if r is not None]
+        if self.expand is not None:
+            ends.append(self.expand_start_s + self.expand.duration_s)
+        return max(ends, default=0.0)
+
+    def sample(self, t_s) -> np.ndarray:
+        t = as_times(t_s)
+        out = np.full(t.shape, self.size0_m)
+        if self.shrink is not None:
+            out += self.shrink.delta_m * self.shrink.fraction(t)
+        start = self.expand_start_s
+        if self.expand is not None and math.isfinite(start):
+            out += self.expand.delta_m * dataclasses.replace(self.expand, start_s=start).fraction(t)
+        return out
+
+
 class ShiftedSize:
     """A size profile continued from ``offset_s`` into it (the rest of an unfinished move)."""
 
@@ -180,20 +221,26 @@ def gap_timing(step: CrossGap, cruise_half_m: float) -> GapTiming:
 @dataclass
 class GapPlan:
     trajectory: Trajectory
-    size: SizeSchedule
+    size: PassSize
     t_plane_s: float        # when the centre crosses the opening's plane
     t_ready_s: float        # size must be reached (within tolerance) by then
     t_commit_s: float       # last moment to brake before the wall if the servo lags
     pass_size_m: float
+    ready_m: float          # the pass size is reached this far before the plane
+    clear_m: float          # the vehicle is clear of the wall this far past the plane (expansion)
 
 
 def plan_gap(step: CrossGap, start_enu_m, yaw_rad: float, size0_m: float, pass_size_m: float,
              servo: ServoPlanModel, *, ready_m: float, cruise_half_m: float, size_tol_m: float,
              transit_speed_m_s: float, a_max_m_s2: float, brake_a_m_s2: float, size_max_m: float,
-             yaw_cross_rad: float | None = None) -> GapPlan:
+             yaw_cross_rad: float | None = None, clear_m: float = 0.0) -> GapPlan:
     """Fly to the entry point, accelerate along the normal, cross at constant speed with the
-    pass size reached ``ready_m`` before the plane, decelerate to rest ``approach_m`` after it;
-    restore ``size0_m`` once the ring is ``ready_m`` past the plane."""
+    pass size reached ``max(ready_m, clear_m)`` before the plane, decelerate to rest
+    ``approach_m`` after it; restore ``size0_m`` once the reference is as far past the plane (and,
+    :class:`PassSize`, once the vehicle itself is ``clear_m`` past it: the gap program releases
+    it). ``clear_m``: half the wall's thickness + the vehicle's half extent + the tracking margin
+    (onboard/interface/gaps.py gap_clear_m)."""
+    ready_m = max(ready_m, clear_m)
     geo = gap_geometry(step)
     n, v, c = np.asarray(geo.normal), step.speed_m_s, np.asarray(step.centre_enu_m, dtype=float)
     tm = gap_timing(step, cruise_half_m)
@@ -239,8 +286,9 @@ def plan_gap(step: CrossGap, start_enu_m, yaw_rad: float, size0_m: float, pass_s
     brake_m = v * v / brake_a_m_s2 * _VEL_RAMP_PEAK / 2 + 0.10
     commit_dist = brake_m + size_max_m / 2
     t_commit = t_plane - commit_dist / v
-    return GapPlan(Sequence(parts), SizeSchedule(size0_m, tuple(ramps)), t_plane,
-                   t0 + t_ready_rel, t_commit, pass_size_m)
+    shrink, expand = (ramps[0], ramps[1]) if ramps else (None, None)
+    return GapPlan(Sequence(parts), PassSize(size0_m, shrink, expand), t_plane,
+                   t0 + t_ready_rel, t_commit, pass_size_m, ready_m, clear_m)
 
 
 def braking(pos_enu_m, vel_enu_m_s, yaw_rad: float, brake_a_m_s2: float) -> Trajectory:

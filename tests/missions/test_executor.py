@@ -98,6 +98,8 @@ def test_that_the_paper_mission_files_are_accepted():
     (mission(gap(width_m=0.30)), "narrower than S size"),
     (mission(gap(pass_size_m=0.39)), "does not fit"),
     (mission(gap(approach_m=0.5, speed_m_s=2.0)), "too short"),
+    (mission(gap(approach_m=0.3, speed_m_s=0.5, wall_thickness_m=0.3)), "before the vehicle is clear of the 0.3 m wall"),
+    (mission(gap(wall_thickness_m=0.0)), "wall_thickness_m 0 must be a positive"),
     (mission(Grasp(object_pos_enu_m=(1, 0, 1.2), dimensions_m=(0.28, 0.12, 0.3))), "does not fit the 0.294 m"),
     (mission(Grasp(object_pos_enu_m=(1, 0, 1.2), dimensions_m=(0.15, 0.10, 0.3))), "narrower than the 0.164 m"),
     (mission(Grasp(object_pos_enu_m=(1, 0, 1.2), dimensions_m=(0.19, 0.12, 0.3), mass_kg=0.5,
@@ -226,6 +228,7 @@ def test_that_the_gap_plan_reaches_the_pass_size_before_the_plane_at_constant_sp
     start = c - (approach + 1.0) * n
     plan = plan_gap(step, start, 0.0, 0.414, 0.30, servo, ready_m=0.35, cruise_half_m=0.45, size_tol_m=0.003,
                     transit_speed_m_s=1.0, a_max_m_s2=2.0, brake_a_m_s2=4.0, size_max_m=0.414)
+    plan.size.release(0.0)   # a vehicle on its reference: the expansion at its planned time
     t = np.arange(0.0, plan.trajectory.duration_s, 0.002)
     f = plan.trajectory.sample(t)
     along = (f.pos_enu_m - c) @ n
@@ -238,6 +241,89 @@ def test_that_the_gap_plan_reaches_the_pass_size_before_the_plane_at_constant_sp
     assert plan.size.sample(t[-1])[0] == pytest.approx(0.414)  # expanded after (the servo lags)
     assert size[-1] > 0.405
     assert size[(along > 0.0) & (along < 0.3)].max() <= 0.30 + 0.0015
+
+
+def test_that_the_gap_plan_keeps_the_pass_size_from_the_near_face_until_the_vehicle_clears_the_far_face():
+    # A 0.5 m thick wall: with the fixed 0.35 m before/after the plane the ring reached the pass
+    # size with its front 0.06 m inside the wall and opened again with its back 0.06 m inside it.
+    from onboard.interface.gaps import gap_clear_m, gap_half_extent_m
+
+    servo, lim = ServoPlanModel(), VehicleLimits()
+    step = gap(speed_m_s=1.0, approach_m=1.0, pass_size_m=0.30, wall_thickness_m=0.5)
+    c, n = np.array(step.centre_enu_m), np.array([1.0, 0.0, 0.0])
+    clear = gap_clear_m(step, lim, 0.30, 1.0)
+    half = gap_half_extent_m(lim, 0.30)
+    assert clear == pytest.approx(0.25 + half + lim.gap_margin_per_side_m(1.0))
+    assert half > 0.30 / 2 * (1 + 1e-3)   # rim pitched or yawed: more than half the size
+    plan = plan_gap(step, c - 2.0 * n, 0.0, 0.414, 0.297, servo, ready_m=0.35, cruise_half_m=0.45, size_tol_m=0.003,
+                    transit_speed_m_s=1.0, a_max_m_s2=2.0, brake_a_m_s2=4.0, size_max_m=0.414, clear_m=clear)
+    plan.size.release(0.0)
+    t = np.arange(0.0, plan.trajectory.duration_s, 0.002)
+    along = (plan.trajectory.sample(t).pos_enu_m - c) @ n
+    size = servo.predict(plan.size, 0.414, t)
+    in_wall = (along + half > -0.25) & (along - half < 0.25)      # some part of the vehicle inside the slab
+    assert in_wall.any() and size[in_wall].max() <= 0.30 + 0.0015
+    assert plan.size.sample(t)[in_wall].max() <= 0.297 + 1e-9     # L_ref at the aim throughout
+    assert size[-1] > 0.405
+
+
+def _fly_gap_lagging(lag_s: float, size_age_s: float = 0.0):
+    """The executor with a vehicle that is where its reference was ``lag_s`` ago (the HIL sim at a
+    fraction of real time left it 0.9 m behind at 1 m/s) and a first-order rate-limited servo."""
+    from onboard.interface.schemas import Event
+
+    events: list[Event] = []
+    e = MissionExecutor(MODEL, VehicleLimits(), Geofence(), events.append, "v1")
+    start = np.array([-2.0, 0.0, 1.0])
+    e.reference(snap(pos=start))
+    step = gap(pass_size_m=0.30, wall_thickness_m=0.04)
+    assert e.submit(mission(step, Hold(duration_s=0.3)), snap(pos=start)).accepted
+    servo = ServoPlanModel()
+    dt, size, rows = 0.02, 0.414, []
+    ref_t, ref_p = np.zeros(2000), np.zeros((2000, 3))
+    for k in range(len(ref_t)):
+        t = k * dt
+        pos = start if t < lag_s or k == 0 else np.array([np.interp(t - lag_s, ref_t[:k], ref_p[:k, i]) for i in range(3)])
+        s = snap(t=t, pos=pos, size=size)
+        s.size_age_s = size_age_s
+        ref_t[k], ref_p[k] = t, e.reference(s).pos_enu_m[0]
+        target = e.size_target_m()
+        rows.append((t, pos[0], target, size))
+        for _ in range(4):   # the servo at 200 Hz
+            size += float(np.clip((target - size) / servo.sigma_s, -servo.max_rate_m_s, servo.max_rate_m_s)) * dt / 4
+        if e.status().state is not MissionState.RUNNING:
+            break
+    return e, events, np.array(rows), step
+
+
+def test_that_the_ring_stays_at_the_pass_size_until_the_vehicle_has_cleared_the_wall_when_it_lags_its_reference():
+    from onboard.interface.gaps import gap_clear_m, gap_half_extent_m
+
+    e, events, rows, step = _fly_gap_lagging(lag_s=0.9)
+    assert e.status().state is MissionState.COMPLETED, [ev.message for ev in events][-3:]
+    lim = VehicleLimits()
+    x, target, size = rows[:, 1], rows[:, 2], rows[:, 3]
+    half = gap_half_extent_m(lim, 0.30)
+    touching = (x + half > -0.02) & (x - half < 0.02)      # some part of the vehicle in the 4 cm wall
+    assert touching.any()
+    assert target[touching].max() <= 0.297 + 1e-9 and size[touching].max() <= 0.30 + 0.0015
+    opening = np.nonzero(target > 0.297 + 1e-4)[0]
+    first = opening[opening > np.argmin(target)][0]
+    clear = gap_clear_m(step, lim, 0.30, 1.0)
+    assert x[first] >= clear
+    done = next(ev for ev in events if ev.kind is EventKind.STEP_DONE and ev.data["step"] == "cross_gap")
+    assert done.data["expand_start_along_m"] >= clear and done.data["clear_m"] == pytest.approx(clear, abs=1e-4)
+    assert target[-1] == pytest.approx(0.414) and size[-1] > 0.41
+
+
+def test_that_the_gap_commit_check_brakes_naming_stale_size_telemetry():
+    # The board's newest size report is 0.3 s old at the commit point: the size now is unknown
+    # (not "does not follow the plan", which compared an old size with the plan of now).
+    e, events, rows, _ = _fly_gap_lagging(lag_s=0.0, size_age_s=0.3)
+    assert e.status().state is MissionState.FAILED
+    failed = [ev.message for ev in events if ev.kind is EventKind.MISSION_FAILED]
+    assert failed and "no fresh size telemetry at the commit point (newest 0.30 s old" in failed[-1]
+    assert rows[:, 1].max() < -0.2   # braked before the wall
 
 
 def test_that_submit_and_reference_can_run_on_different_threads():
