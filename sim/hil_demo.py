@@ -79,6 +79,7 @@ def run_experiment(key: str, mission: str, world: str, start_enu_m, workdir: Pat
         sim = rig.sim_status()
         rig.stop_service()
         logs = rig.flight_logs()
+    speed, slowest = rig.truth().sim_speed()
     if logs:
         from sim.world_scene import add_world_to_log
 
@@ -88,7 +89,7 @@ def run_experiment(key: str, mission: str, world: str, start_enu_m, workdir: Pat
               and not world_status.get("collisions"), "crashed": sim.get("crashed"),
               "collisions": world_status.get("collisions"), "min_clearance_m": world_status.get("min_clearance_m"),
               "objects": world_status.get("objects"), "wall_s": time.monotonic() - t0,
-              "servo_board": sim.get("servo_board"),
+              "servo_board": sim.get("servo_board"), "sim_speed": speed, "sim_speed_slowest_1s": slowest,
               "log": str(logs[-1]) if logs else None, "gs_output": proc.stdout[-2000:] + proc.stderr[-1000:]}
     if key.startswith("grasp") and logs:
         result["thrusts"] = thrust_levels(logs[-1])
@@ -120,9 +121,10 @@ def run_builtin_sequence(workdir: Path, plots: bool, profile: str = "realistic")
     err = tracking_error_m(truth, flog["/reference"].t_s, flog["/reference"].array("pos_enu_m"))
     err = err[flying[: len(err)]]
     err = err[np.isfinite(err)]
+    speed, slowest = truth.sim_speed()
     result = {"experiment": "builtin", "exit_code": rc, "ok": rc == 0 and not sim.get("crashed"),
               "crashed": sim.get("crashed"), "wall_s": time.monotonic() - t0, "log": str(logs[-1]),
-              "servo_board": sim.get("servo_board"),
+              "servo_board": sim.get("servo_board"), "sim_speed": speed, "sim_speed_slowest_1s": slowest,
               "tracking_error_mean_m": float(err.mean()), "tracking_error_max_m": float(err.max()),
               "gs_output": ""}
     if plots:
@@ -144,14 +146,15 @@ def run_hil_demo(args) -> int:
     res = run_builtin_sequence(workdir, not args.no_plots, profile)
     results.append(res)
     print(f"   {'OK ' if res['ok'] else 'FAILED'} in {res['wall_s']:.0f} s, servo board {res['servo_board']}, "
-          f"tracking error mean "
+          f"{sim_speed_note(res)}tracking error mean "
           f"{res['tracking_error_mean_m'] * 100:.1f} cm, max {res['tracking_error_max_m'] * 100:.1f} cm; "
           f"log {res['log']}", flush=True)
     for key, title, mission, world, start in EXPERIMENTS:
         print(f"-- {title}: ringrotor-gs mission run rr1 {mission}", flush=True)
         res = run_experiment(key, mission, world, start, workdir, not args.no_plots, profile=profile)
         results.append(res)
-        line = f"   {'OK ' if res['ok'] else 'FAILED'} in {res['wall_s']:.0f} s, servo board {res['servo_board']}"
+        line = (f"   {'OK ' if res['ok'] else 'FAILED'} in {res['wall_s']:.0f} s, servo board {res['servo_board']}, "
+                f"{sim_speed_note(res).rstrip(', ')}")
         if res.get("min_clearance_m"):
             line += f", smallest clearance {_fmt_clearance(res['min_clearance_m'])}"
         if res.get("thrusts"):
@@ -182,6 +185,21 @@ def run_hil_demo(args) -> int:
         for key, path in logs:
             print(f"   {key}: {view_command(path)}")
     return 0 if all(r["ok"] for r in results) else 1
+
+
+SLOW_SIM_FRAC = 0.9   # below this fraction of real time a HIL flight is not the flight it would be
+
+
+def sim_speed_note(res: dict) -> str:
+    """'sim at 43 % of real time (slowest 1 s 12 %): ...' for a result, ', '-terminated."""
+    speed, slowest = res.get("sim_speed"), res.get("sim_speed_slowest_1s")
+    if speed is None or not np.isfinite(speed):
+        return ""
+    note = f"sim at {speed:.0%} of real time (slowest 1 s {slowest:.0%})"
+    if speed < SLOW_SIM_FRAC:
+        note += (": NOT A VALID HIL FLIGHT, the world ran in slow motion against the service's and the "
+                 "servo board's clocks (a loaded host without real-time scheduling)")
+    return note + ", "
 
 
 def _fmt_clearance(value) -> str:

@@ -79,6 +79,19 @@ class TruthTrack:
         return out
 
 
+    def sim_speed(self) -> tuple[float, float]:
+        """(sim time / host time over the recording, the slowest 1 s of it): the simulator's
+        fraction of real time. Below 1 the world runs in slow motion for the flight computer,
+        whose clock is the host's: the vehicle lags its reference and the servo board (paced to
+        the host clock) moves faster than the world. NaN when the recording is shorter than 1 s."""
+        t, s = self.t_mono_s, self.t_sim_s
+        if len(self) < 2 or t[-1] - t[0] <= 0:
+            return math.nan, math.nan
+        grid = np.arange(t[0], max(t[0], t[-1] - 1.0), 0.25)
+        slowest = float(np.min(np.interp(grid + 1.0, t, s) - np.interp(grid, t, s))) if grid.size else math.nan
+        return float((s[-1] - s[0]) / (t[-1] - t[0])), slowest
+
+
 def read_truth_log(path: str | Path) -> TruthTrack:
     """The rows written so far (a cut-off last line is dropped)."""
     text = Path(path).read_text(encoding="ascii")

@@ -52,16 +52,14 @@ def fly_hop(workdir: Path, state_source: str, timeout_s: float = 200.0) -> dict:
     err = tracking_error_m(truth, log["/reference"].t_s, log["/reference"].array("pos_enu_m"))[flying]
     st = log["/state"]
     est_err = np.linalg.norm(st.array("pos_enu_m")[flying] - truth.pos_at(st.t_s[flying]), axis=1)
-    t, s = truth.t_mono_s, truth.t_sim_s
-    grid = np.arange(t[0], max(t[0], t[-1] - 1.0), 0.25)
-    slowest = float(np.min(np.interp(grid + 1.0, t, s) - np.interp(grid, t, s))) if grid.size else float("nan")
+    speed, slowest = truth.sim_speed()
     finite = np.isfinite(err)
     return {"state_source": state_source, "mission": status.get("mission"), "crashed": final.get("crashed"),
             "tracking_mean_m": float(np.nanmean(err)) if finite.any() else None,
             "tracking_max_m": float(np.nanmax(err)) if finite.any() else None,
             "truth_coverage": float(finite.mean()) if finite.size else 0.0,
             "state_err_mean_m": float(np.nanmean(est_err)), "state_err_max_m": float(np.nanmax(est_err)),
-            "sim_speed": float((s[-1] - s[0]) / (t[-1] - t[0])), "sim_speed_slowest_1s": slowest,
+            "sim_speed": speed, "sim_speed_slowest_1s": slowest,
             "fusion": (status.get("mocap") or {}).get("fusion")}
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sim.hil import HilRig, RigConfig
-from sim.hil_demo import EXPERIMENTS, run_experiment
+from sim.hil_demo import EXPERIMENTS, run_experiment, sim_speed_note
 
 pytestmark = pytest.mark.hil
 BY_KEY = {e[0]: e for e in EXPERIMENTS}
@@ -20,20 +20,22 @@ BY_KEY = {e[0]: e for e in EXPERIMENTS}
 def test_that_the_vehicle_crosses_the_paper_gaps_without_touching_them(key, tmp_path):
     _, _, mission, world, start = BY_KEY[key]
     res = run_experiment(key, mission, world, start, tmp_path, plots=False, servo_board="simavr")
-    assert res["exit_code"] == 0, res["gs_output"]
+    why = sim_speed_note(res)   # a sim behind real time flies another flight: said with any failure
+    assert res["exit_code"] == 0, why + res["gs_output"]
     assert res["servo_board"] == "simavr"   # the sim's status file names the board that ran
-    assert not res["crashed"] and res["collisions"] == 0
+    assert not res["crashed"] and res["collisions"] == 0, why
     clearance = min(res["min_clearance_m"].values())
-    assert clearance > 0.01, res["min_clearance_m"]
+    assert clearance > 0.01, (why, res["min_clearance_m"])
 
 
 @pytest.mark.simavr
 def test_that_the_express_box_is_grasped_carried_and_released_with_the_thrusts_rising_and_returning(tmp_path):
     _, _, mission, world, start = BY_KEY["grasp"]
     res = run_experiment("grasp", mission, world, start, tmp_path, plots=False, servo_board="simavr")
-    assert res["exit_code"] == 0, res["gs_output"]
+    why = sim_speed_note(res)
+    assert res["exit_code"] == 0, why + res["gs_output"]
     assert res["servo_board"] == "simavr"   # the sim's status file names the board that ran
-    assert not res["crashed"] and res["collisions"] == 0
+    assert not res["crashed"] and res["collisions"] == 0, why
     th = res["thrusts"]
     weight_box_n = 0.20 * 9.81
     assert th["carrying_n"] - th["before_n"] == pytest.approx(weight_box_n, rel=0.15)
