@@ -480,6 +480,8 @@ class ControlLoop:
         end = self.clock()
         st.steps += 1
         st.step_ms.add((end - now) * 1e3)
+        self._log_box.kick()                 # the workers run now, in the idle time before the next state
+        self._pub_box.kick()
         if sent_at is None:
             self._last_sent = None
             return

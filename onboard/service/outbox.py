@@ -5,10 +5,13 @@ The loop must never wait on a disk, a socket or a lock held by slow code: it pos
 runs the jobs in order and counts the ones that raise. :meth:`Outbox.close` runs what is queued
 (up to a timeout) and joins the thread.
 
-Posting is a ``deque.append`` (atomic under the GIL) and wakes nobody: the worker drains the box
-every ``drain_period_s``. A ``queue.Queue`` would notify a condition on every post, and on a
-busy core that hand-off made the control thread give up the GIL to the worker at each of its
-several posts per period (measured: 16 % of the service's GIL time in ``Condition.notify``).
+Posting is a ``deque.append`` (atomic under the GIL) and wakes nobody. The loop calls
+:meth:`Outbox.kick` once its step is done, and the worker drains then, for at most
+``drain_budget_s``, in the loop's idle time before the next state; without kicks it drains every
+``drain_period_s``. A ``queue.Queue`` would notify a condition on every post, and on a busy core
+that hand-off made the control thread give up the GIL to the worker at each of its several
+posts per period (measured: 16 % of the service's GIL time in ``Condition.notify``); a worker on
+its own 20 ms clock drained in the middle of a step about every other period.
 """
 from __future__ import annotations
 
@@ -21,21 +24,25 @@ from collections.abc import Callable
 log = logging.getLogger(__name__)
 
 DRAIN_PERIOD_S = 0.02
+DRAIN_BUDGET_S = 0.005     # half a control period: a drain started after a step ends before the next state
 
 
 class Outbox:
-    def __init__(self, name: str, maxsize: int = 1024, drain_period_s: float = DRAIN_PERIOD_S):
+    def __init__(self, name: str, maxsize: int = 1024, drain_period_s: float = DRAIN_PERIOD_S,
+                 drain_budget_s: float = DRAIN_BUDGET_S):
         if maxsize < 1 or not drain_period_s > 0:
             raise ValueError(f"outbox {name}: maxsize must be ≥ 1 and drain_period_s > 0")
         self.name = name
         self.maxsize = int(maxsize)
         self.drain_period_s = float(drain_period_s)
+        self.drain_budget_s = float(drain_budget_s)   # one drain stops after this long (the rest waits)
         self.dropped = 0
         self.done = 0
         self.failed = 0
         self._jobs: collections.deque = collections.deque()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._kick = threading.Event()
 
     def start(self) -> "Outbox":
         if self._thread is None:
@@ -78,9 +85,19 @@ class Outbox:
         while jobs and time.monotonic() < deadline_s:
             self._call(*jobs.popleft())
 
+    def kick(self) -> None:
+        """Drain now (the control loop, when its step is done: the jobs then run in the loop's
+        idle time before the next state, not in the middle of a step). One wake-up per step,
+        not one per post."""
+        self._kick.set()
+
     def _run(self) -> None:
-        while not self._stop.wait(self.drain_period_s):
-            self._drain()
+        while not self._stop.is_set():
+            self._kick.wait(self.drain_period_s)
+            self._kick.clear()
+            if self._stop.is_set():
+                break
+            self._drain(time.monotonic() + self.drain_budget_s)
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Run what is queued (within ``timeout_s``), then stop the thread."""
@@ -88,6 +105,7 @@ class Outbox:
         if thread is None:
             return
         self._stop.set()
+        self._kick.set()
         thread.join(timeout_s)
         if thread.is_alive():
             log.error("outbox %s did not finish within %.1f s", self.name, timeout_s)
