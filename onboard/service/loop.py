@@ -120,6 +120,8 @@ class LoopConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"loop {name} must be > 0, got {value!r}")
+        if not (math.isfinite(self.replan_after_s) and 0 <= self.replan_after_s <= self.period_s):
+            raise ValueError(f"loop replan_after_s must be in [0, period_s], got {self.replan_after_s!r}")
         if not 0 <= self.step_budget_s < self.deadline_s - self.period_s / 2:
             raise ValueError("loop step_budget_s must leave the deadline at least half a period after a step")
 

@@ -607,6 +607,7 @@ def measure_flight(args, pinned: bool = True) -> dict:
         "estimate_error_m": _tracking(in_windows(topics["/state"], windows), in_windows(topics["/reference"], windows)),
         "service": {k: status.get(k) for k in ("steps", "deadline_misses", "fallback_steps", "state_dropouts",
                                               "predicted_steps", "late_commands", "command_gaps", "dropped",
+                                              "unprepared_steps", "replanned_steps", "after_command_ms",
                                               "process")},
         "processes": sampler.summary(t0, t1),
         "links": links,
