@@ -37,6 +37,11 @@ class ExecutorConfig:
     grasp_min_approach_z_m: float = 0.30  # approach from above when below-approach is lower
     grasp_tol_m: float = 0.03
     grasp_rise_speed_m_s: float = 0.2
+    # the rise to the object waits (its clock stands still) while the vehicle is this far off the
+    # object's vertical axis (the express box leaves 52 mm per side in the L ring), at most
+    # grasp_align_max_pause_s in all, then the grasp fails (brake and hold)
+    grasp_align_pause_m: float = 0.04
+    grasp_align_max_pause_s: float = 5.0
     grasp_settle_s: float = 1.0        # hover at the grasp point before contracting
     grasp_squeeze_m: float = 0.03      # L_ref this far below the contact size
     grasp_hold_s: float = 1.5

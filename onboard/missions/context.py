@@ -54,6 +54,8 @@ class Segment:
     overtime_s: float | None = None
     t0_s: float | None = None
     data: dict = field(default_factory=dict)
+    # True: the segment's clock stands still this period (its reference waits for the vehicle)
+    pause: Callable[["Segment", VehicleSnapshot, float], bool] | None = None
 
 
 class ProgramContext:

@@ -272,6 +272,10 @@ class MissionExecutor:
         seg = self.ctx.seg
         if seg.t0_s is None or not snap.ready_to_fly:
             seg.t0_s = snap.t_s   # the reference waits until the vehicle can follow it (armed, offboard)
+        last = seg.data.get("_last_tick_s")
+        if seg.pause is not None and last is not None and seg.pause(seg, snap, last - seg.t0_s):
+            seg.t0_s += snap.t_s - last   # the segment's clock stands still: its reference waits
+        seg.data["_last_tick_s"] = snap.t_s
         t_rel = snap.t_s - seg.t0_s
         if seg.grounded and self._state is not MissionState.RUNNING:
             self.ctx.anchor.pos_enu_m = np.asarray(snap.pos_enu_m, float).copy()

@@ -326,6 +326,34 @@ def test_that_the_gap_commit_check_brakes_naming_stale_size_telemetry():
     assert rows[:, 1].max() < -0.2   # braked before the wall
 
 
+def test_that_the_rise_to_the_object_waits_while_the_vehicle_is_off_its_axis():
+    # HIL with the sim at 33 % of real time: the vehicle overshot the approach by 7 cm, rose while
+    # swinging back 0.19 m off the box's axis and the rim hit the box's bottom edge.
+    e = MissionExecutor(MODEL, VehicleLimits(), Geofence(), lambda ev: None, "v1")
+    start = np.array([0.0, 0.0, 0.565])
+    e.reference(snap(pos=start))
+    assert e.submit(mission(Grasp(object_pos_enu_m=(1.0, 0.0, 0.9), object_id="express_box")),
+                    snap(pos=start)).accepted
+    pos, t, swing_at, rows = start.copy(), 0.0, None, []
+    while t < 30.0:
+        w = e.reference(snap(t=t, pos=pos))
+        name = e.ctx.seg.name
+        if name == "grasp align" and swing_at is None:
+            swing_at = t
+        off = 0.12 if swing_at is not None and t - swing_at < 1.5 else 0.0   # swung off the axis for 1.5 s
+        rows.append((t, name == "grasp align", off, w.pos_enu_m[0][2]))
+        pos = w.pos_enu_m[0] + np.array([-off, 0.0, 0.0])
+        if name == "grasp contract":
+            break
+        t += 0.02
+    rows = np.array(rows)
+    swinging = (rows[:, 1] > 0) & (rows[:, 2] > 0)
+    assert swinging.sum() > 50
+    z = rows[swinging, 3]
+    assert z.max() - z.min() < 0.002     # the rise waited
+    assert name == "grasp contract"       # and went on once the vehicle was back on the axis
+
+
 def test_that_submit_and_reference_can_run_on_different_threads():
     e = MissionExecutor(MODEL, VehicleLimits(), Geofence(), lambda ev: None, "v1")
     e.reference(snap())

@@ -60,8 +60,10 @@ def grasp(ctx: ProgramContext, s: Grasp):
     unknown = obj.mass_kg is None
     if unknown:
         ctx.estimator = PayloadEstimator(ctx.model.config.mass.total_kg, cfg.estimator)
-    yield ctx.move("grasp align", o, cfg.grasp_rise_speed_m_s, tol_m=cfg.grasp_tol_m,
+    align = ctx.move("grasp align", o, cfg.grasp_rise_speed_m_s, tol_m=cfg.grasp_tol_m,
                      settle_s=cfg.grasp_settle_s, overtime_s=6.0)
+    align.pause = _off_axis_pause(ctx, o)
+    yield align
     thrust_before = ctx.mean_thrust(0.5)
     baseline = False
     if unknown:
@@ -95,7 +97,8 @@ def grasp(ctx: ProgramContext, s: Grasp):
     else:
         rel_body[1] = 0.0
     data = {"contact_size_m": round(contact_size, 4), "expected_contact_size_m": round(expect_contact, 4),
-            "thrust_sum_before_n": round(thrust_before, 3), "object": obj.name}
+            "thrust_sum_before_n": round(thrust_before, 3), "object": obj.name,
+            "align_paused_s": align.data.get("paused_s", 0.0)}
     if not unknown:
         ctx.set_payload(Payload(obj.mass_kg, ctx.body_inertia(obj.inertia_kg_m2, snap), rel_body,
                                   name=obj.name), contact_size)
@@ -137,6 +140,28 @@ def grasp(ctx: ProgramContext, s: Grasp):
                       cfg.grasp_hold_s)
     data["thrust_sum_after_n"] = round(ctx.mean_thrust(0.7), 3)
     return data
+
+
+def _off_axis_pause(ctx: ProgramContext, object_pos_enu_m: np.ndarray):
+    """The rise waits while the vehicle is more than ``grasp_align_pause_m`` off the object's
+    vertical axis (a vehicle that overshot the approach, or lags its reference, swings back under
+    the object: rising meanwhile the rim meets the object's bottom edge)."""
+    cfg = ctx.cfg
+    paused = {"s": 0.0, "last": None}
+
+    def pause(seg, snap, t_rel) -> bool:
+        off = float(np.hypot(*(np.asarray(snap.pos_enu_m[:2], float) - object_pos_enu_m[:2])))
+        last, paused["last"] = paused["last"], snap.t_s
+        if off <= cfg.grasp_align_pause_m:
+            return False
+        if last is not None:
+            paused["s"] += snap.t_s - last
+        if paused["s"] > cfg.grasp_align_max_pause_s:
+            raise MissionFailed(f"grasp: the vehicle stayed {off:.2f} m off the object's axis (limit "
+                                f"{cfg.grasp_align_pause_m:g} m) for {cfg.grasp_align_max_pause_s:g} s below it")
+        seg.data["paused_s"] = round(paused["s"], 3)
+        return True
+    return pause
 
 
 def contact_detected(ctx: ProgramContext, snap: VehicleSnapshot, out: dict) -> bool:
