@@ -2,7 +2,7 @@
 
 The 10-seed run is the benchmark (docs/sim.md); here one seed at 1.5 m/s, one loop, realistic
 profile: every row carries the issue's keys, the plots exist, and the NMPC without observer
-tracks within 6 cm (measured 2.3 cm at seed 0).
+tracks within 6 cm (measured 2.7 cm at seed 0).
 """
 from __future__ import annotations
 
