@@ -23,6 +23,10 @@ class ExecutorConfig:
     ground_z_m: float = 0.0
     land_below_m: float = 0.10         # the landing reference ends this far below the ground
     land_settle_s: float = 0.3         # on the ground this long = landed
+    # the descent reference waits while the vehicle is this far from it (at most overtime_s in
+    # all): in HIL with the sim behind real time the vehicle, chasing a reference already on the
+    # ground, touched down at 0.89 m/s
+    land_max_lag_m: float = 0.15
     gap_ready_m: float = 0.35          # pass size reached this far before the plane (>= 0.3 m)
     gap_cruise_half_m: float = 0.45    # constant speed within this distance of the plane
     gap_max_acc_m_s2: float = 3.5

@@ -122,6 +122,24 @@ class ProgramContext:
         return Segment(name, HoldPath(a.pos_enu_m, max(duration_s, 0.1), a.yaw_rad), size, done=done,
                        duration_s=duration_s, **kw)
 
+    def lag_pause(self, max_lag_m: float, max_total_s: float):
+        """A :attr:`Segment.pause`: the reference waits while the vehicle is more than ``max_lag_m``
+        from it (a vehicle that cannot keep up, e.g. a HIL world behind real time, is not chased
+        ever faster), for at most ``max_total_s`` in all, then the clock runs again."""
+        state = {"s": 0.0, "last": None}
+
+        def pause(seg: Segment, snap: VehicleSnapshot, t_rel: float) -> bool:
+            ref = seg.trajectory.sample(max(t_rel, 0.0)).pos_enu_m[0]
+            last, state["last"] = state["last"], snap.t_s
+            lagging = float(np.linalg.norm(np.asarray(snap.pos_enu_m, float) - ref)) > max_lag_m
+            if not lagging or state["s"] >= max_total_s:
+                return False
+            if last is not None:
+                state["s"] += snap.t_s - last
+            seg.data["paused_s"] = round(state["s"], 3)
+            return True
+        return pause
+
     def size_move(self, to_m: float, start_s: float = 0.0) -> SizeSchedule:
         d = to_m - self.anchor.size_m
         return SizeSchedule(self.anchor.size_m, (self.cfg.servo.ramp(start_s, d),) if abs(d) > 1e-4 else ())

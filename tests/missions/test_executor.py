@@ -11,7 +11,7 @@ from onboard.interface.catalogue import default_catalogue
 from onboard.interface.limits import Geofence, VehicleLimits
 from onboard.interface.missionfile import load_mission_file
 from onboard.interface.schemas import (
-    Abort, CrossGap, EventKind, Goto, Grasp, Hold, Mission, MissionState, Morph, Takeoff,
+    Abort, CrossGap, EventKind, Goto, Grasp, Hold, Land, Mission, MissionState, Morph, Takeoff,
 )
 from onboard.interface.validation import MissionContext, validate_mission
 from onboard.missions import MissionExecutor, VehicleSnapshot, builtin_sequence
@@ -352,6 +352,29 @@ def test_that_the_rise_to_the_object_waits_while_the_vehicle_is_off_its_axis():
     z = rows[swinging, 3]
     assert z.max() - z.min() < 0.002     # the rise waited
     assert name == "grasp contract"       # and went on once the vehicle was back on the axis
+
+
+def test_that_the_descent_waits_for_a_vehicle_that_cannot_keep_up_with_it():
+    # HIL with the sim behind real time: the landing reference reached the ground long before the
+    # vehicle, which chased it down and touched the floor at 0.89 m/s (limit 0.5 m/s).
+    events = []
+    e = MissionExecutor(MODEL, VehicleLimits(), Geofence(), events.append, "v1")
+    pos = np.array([0.0, 0.0, 1.0])
+    e.reference(snap(pos=pos))
+    assert e.submit(mission(Land()), snap(pos=pos)).accepted
+    dt, gaps = 0.02, []
+    for k in range(2000):
+        on_ground = pos[2] <= 0.0
+        w = e.reference(snap(t=k * dt, pos=pos, on_ground=on_ground))
+        gaps.append(pos[2] - w.pos_enu_m[0][2])
+        if e.status().state is not MissionState.RUNNING:
+            break
+        pos = pos + np.array([0, 0, max(-0.12 * dt, w.pos_enu_m[0][2] - pos[2])])   # 40 % of 0.3 m/s at most
+        pos[2] = max(pos[2], 0.0)
+    assert e.status().state is MissionState.COMPLETED
+    assert max(gaps) < 0.15 + 0.01       # the reference stayed with the vehicle
+    done = [ev for ev in events if ev.kind is EventKind.STEP_DONE][-1]
+    assert done.data["paused_s"] > 1.0
 
 
 def test_that_submit_and_reference_can_run_on_different_threads():

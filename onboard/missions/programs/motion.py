@@ -40,11 +40,13 @@ def land(ctx: ProgramContext, s: Land):
 
     seg = ctx.move("land", goal, ctx.limits.descent_speed_m_s)
     seg.done = landed
+    # a vehicle behind its descent is not pulled down ever faster onto the ground
+    seg.pause = ctx.lag_pause(ctx.cfg.land_max_lag_m, ctx.cfg.overtime_s)
     yield seg
     ctx.anchor.grounded = True
     snap = ctx.snap
     ctx.anchor.pos_enu_m = np.asarray(snap.pos_enu_m, float).copy()
-    return {"pos_enu_m": [round(float(x), 3) for x in snap.pos_enu_m]}
+    return {"pos_enu_m": [round(float(x), 3) for x in snap.pos_enu_m], "paused_s": seg.data.get("paused_s", 0.0)}
 
 
 @program(Hold)
