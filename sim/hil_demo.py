@@ -153,8 +153,9 @@ def run_hil_demo(args) -> int:
         print(f"-- {title}: ringrotor-gs mission run rr1 {mission}", flush=True)
         res = run_experiment(key, mission, world, start, workdir, not args.no_plots, profile=profile)
         results.append(res)
-        line = (f"   {'OK ' if res['ok'] else 'FAILED'} in {res['wall_s']:.0f} s, servo board {res['servo_board']}, "
-                f"{sim_speed_note(res).rstrip(', ')}")
+        line = f"   {'OK ' if res['ok'] else 'FAILED'} in {res['wall_s']:.0f} s, servo board {res['servo_board']}"
+        if sim_speed_note(res):
+            line += ", " + sim_speed_note(res).removesuffix(", ")
         if res.get("min_clearance_m"):
             line += f", smallest clearance {_fmt_clearance(res['min_clearance_m'])}"
         if res.get("thrusts"):
