@@ -49,7 +49,7 @@ CHANNELS: dict[str, dict[str, Any]] = {
     "/commands": {"mode": {"enum": ["motors", "rates"]}, "motor_cmd": _vec(4),
                   "rate_flu_rad_s": _vec(3), "thrust_norm": _num()},
     "/thrusts": {"thrusts_n": _vec(4)},
-    "/size": {"size_m": _num(), "target_m": _num(), "predicted_m": _num()},
+    "/size": {"size_m": _num(), "target_m": _num(), "predicted_m": _num(), "age_s": _num()},
     "/solver": {"controller": _str(), "status": _str(), "solve_ms": _num(), "step_ms": _num(),
                 "period_ms": _num(), "latency_ms": _num(), "predicted": {"type": "boolean"},
                 "deadline_misses": _num()},

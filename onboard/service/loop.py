@@ -570,7 +570,7 @@ class ControlLoop:
         self._servo(now)
         if flying:
             self._check_motors(now, plan.params[0], out, est.quat_wxyz)
-        self._log(now, est, plan.ref, out, plan.params, predicted, sent_at)
+        self._log(now, est, plan.ref, out, plan.params, predicted, sent_at, snap.size_age_s)
         if self.ports.telemetry is not None and now - self._last_telemetry >= self.config.telemetry_period_s:
             self._last_telemetry = now
             self._pub_box.post(self.ports.telemetry, TelemetrySample(snap, out, self.active_controller, plan.ref))
@@ -790,16 +790,16 @@ class ControlLoop:
             self._run_command(self.autopilot.land, "land")
 
     # --------------------------------------------------------------------- log
-    def _log(self, now, est, ref, out, params, predicted, sent_at) -> None:
+    def _log(self, now, est, ref, out, params, predicted, sent_at, size_age_s: float = math.inf) -> None:
         if self.ports.flightlog is None:
             return
         st = self.stats
         self._log_box.post(self._write_log, now, est, ref, out, params[0, 0], self._size_m, self.phase.value,
                            self.active_controller, predicted, (sent_at - est.t_rx_s) * 1e3 if not predicted else None,
-                           st.step_ms.last(), st.period_ms.last(), st.deadline_misses, st.steps)
+                           st.step_ms.last(), st.period_ms.last(), st.deadline_misses, st.steps, size_age_s)
 
     def _write_log(self, now, est, ref, out, mass_kg, size_m, phase, controller, predicted, latency_ms,
-                   step_ms, period_ms, misses, steps) -> None:
+                   step_ms, period_ms, misses, steps, size_age_s: float = math.inf) -> None:
         """On the log thread: build the messages of one step."""
         fl = self.ports.flightlog
         fl.log("/state", now, {"pos_enu_m": est.pos_enu_m.tolist(), "vel_enu_m_s": est.vel_enu_m_s.tolist(),
@@ -820,7 +820,9 @@ class ControlLoop:
             cmd["thrust_norm"] = float(np.sum(out.thrusts_n)) / self._thrust_full_n
         fl.log("/commands", now, cmd)
         fl.log("/size", now, {"size_m": size_m, "target_m": float(self.executor.size_target_m()),
-                              "predicted_m": float(ref.size_m[min(1, len(ref.size_m) - 1)])})
+                              "predicted_m": float(ref.size_m[min(1, len(ref.size_m) - 1)]),
+                              # how old the board's newest size was (None: none yet)
+                              "age_s": float(size_age_s) if math.isfinite(size_age_s) else None})
         fl.log("/solver", now, {"controller": controller, "status": out.status.value,
                                 "solve_ms": out.solve_ms, "step_ms": step_ms,   # the previous step's
                                 "period_ms": period_ms, "latency_ms": latency_ms,  # this step's (benches)
