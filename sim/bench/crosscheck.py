@@ -53,8 +53,7 @@ def comparable_profile(profile: PlantProfile | None = None) -> PlantProfile:
     r = msgspec.structs.replace
     return r(p, name=f"{p.name}-crosscheck",
              rotor=r(p.rotor, tau_down_s=p.rotor.tau_up_s, command_steps=0),
-             aero=r(p.aero, ground_effect=False, thrust_loss_at_s_frac=0.0, translational_lift_k_h_kg_m=0.0,
-                    flapping_k_flap_kg_m_rad=0.0),
+             aero=r(p.aero, ground_effect=False, thrust_loss_at_s_frac=0.0, translational_lift_k_h_kg_m=0.0),
              battery=r(p.battery, enabled=False))
 
 
@@ -73,7 +72,8 @@ def rotorpy_params(plant) -> dict:
         "rotor_directions": spin, "rI": np.zeros(3),
         "c_Dx": a.frame_drag_c_d_n_s2_m2[0], "c_Dy": a.frame_drag_c_d_n_s2_m2[1], "c_Dz": a.frame_drag_c_d_n_s2_m2[2],
         "k_eta": r.k_t_n_per_rad_s2, "k_m": r.kappa_m * r.k_t_n_per_rad_s2,
-        "k_d": a.rotor_drag_k_d_kg_rad, "k_z": a.induced_inflow_k_z_kg_rad, "k_h": 0.0, "k_flap": 0.0,
+        "k_d": a.rotor_drag_k_d_kg_rad, "k_z": a.induced_inflow_k_z_kg_rad, "k_h": 0.0,
+        "k_flap": a.flapping_k_flap_kg_m_rad,   # the same -k_flap Ω (v × e_z) in both (signed: the blow-back < 0)
         "tau_m": r.tau_up_s, "rotor_speed_min": 0.0, "rotor_speed_max": 1e5, "motor_noise_std": 0.0,
     }
 
@@ -186,7 +186,7 @@ def crosscheck() -> dict:
             "goal": {"pos_m": GOAL_POS_M, "att_deg": GOAL_ATT_DEG},
             "switched_off_in_ours": ["ground effect", "thrust loss at S (size fixed at L)", "battery sag",
                                      "command quantisation", "per-seed truth draw", "slower spin-down",
-                                     "translational lift, flapping (0 in both)"]}
+                                     "translational lift (0 in both)"]}
 
 
 def run(args) -> int:

@@ -1,7 +1,8 @@
 """`ringrotor-sim bench crosscheck`: the realistic plant agrees with RotorPy, an independent physics.
 
-Goal (issue 10): within 2 cm and 2° after 5 s. Measured: open loop 5.7 mm / 0.12°, closed loop
-< 0.1 mm / 0.001° (docs/sim.md). The bound here is 15 mm / 0.3°: open loop the vehicle is
+Goal (issue 10): within 2 cm and 2° after 5 s. Measured: open loop 0.07 mm / 0.001° with the
+rotor's blow-back moment in both (5.7 mm / 0.12° without it), closed loop < 0.1 mm / 0.001°
+(docs/sim.md). The bound here is 15 mm / 0.3°: open loop the vehicle is
 unstable (the rotor drag acts at the prop discs, 47 mm under the COG, and tilts the vehicle
 further into a lateral velocity), so integration differences grow with it; they stay below the
 bound with a 2.5x margin, while a wrench term modelled differently does not: doubling RotorPy's
@@ -46,6 +47,23 @@ def test_that_a_different_rotor_drag_in_rotorpy_breaks_the_agreement(monkeypatch
         return p
 
     monkeypatch.setattr(cc, "rotorpy_params", doubled)
+    _, commands = cc.closed_loop()
+    r = cc.open_loop(commands)
+    assert r["pos_diff_end_m"] > 10 * BOUND_POS_M
+
+
+def test_that_rotorpy_with_the_opposite_flapping_sign_breaks_the_agreement(monkeypatch, result):
+    """The blow-back moment is the same -k_flap Ω (v × e_z) in both, with k_flap < 0 (pitching
+    away from the airspeed): RotorPy with the sign flipped (into the airspeed) must disagree."""
+    original = cc.rotorpy_params
+
+    def flipped(plant):
+        p = original(plant)
+        assert p["k_flap"] < 0
+        p["k_flap"] = -p["k_flap"]
+        return p
+
+    monkeypatch.setattr(cc, "rotorpy_params", flipped)
     _, commands = cc.closed_loop()
     r = cc.open_loop(commands)
     assert r["pos_diff_end_m"] > 10 * BOUND_POS_M
