@@ -390,7 +390,7 @@ def loop_figures(solver: list[dict], windows: list[tuple[float, float]] | None =
         "period_ms": {**distribution(period), "std": float(np.std(period)) if period.size else None},
         "jitter_abs_ms": {**distribution(dev), "std": float(np.std(dev)) if dev.size else None},
         "deadline_misses": n_misses,
-        "step_ms": distribution(column(solver, "step_ms")),
+        "step_ms": distribution(x for x in column(solver, "step_ms") if math.isfinite(x)),   # None: no previous step
         "solve_ms": distribution(x for x in column(solver, "solve_ms") if x > 0),
         "latency_ms": distribution(x for x in column(solver, "latency_ms") if math.isfinite(x)),
     }
