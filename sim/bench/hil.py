@@ -460,13 +460,6 @@ def flight_missions(duration_s: float) -> list:
 
 
 # ----------------------------------------------------------------------------- the bench
-def _flight_window(commands: list[dict]) -> tuple[float, float]:
-    t = [m["t_s"] for m in commands if m.get("phase") == "flying"]
-    if not t:
-        raise RingRotorError("the vehicle never flew (no 'flying' phase in the flight log)")
-    return t[0], t[-1]
-
-
 def flight_windows(commands: list[dict], gap_s: float = 0.5) -> list[tuple[float, float]]:
     """The flying phases in the flight log: (first, last) command time of each run of 'flying'
     commands (a break longer than ``gap_s``, on the ground between two missions, splits them)."""
